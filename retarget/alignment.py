@@ -23,10 +23,13 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from robots import mat3
+from robots.mat3 import Mat3, Vec3
 from robots.rotations import rotation_defect
 
 #: Touch base frame → robot base frame for an operator standing behind the robot (see module doc).
@@ -53,12 +56,14 @@ class FrameAlignment:
     """The fixed map from master motion (Touch frame) to slave motion (robot base frame).
 
     ``rotation`` is R_rm (robot ← master); ``position_scale`` is s; ``orientation_mode`` says
-    which rotation the retargeter follows. Both maps below are increments, never absolute poses.
+    which rotation the retargeter follows. Its maps are of increments, never of absolute poses.
     """
 
     rotation: np.ndarray = field(default_factory=OPERATOR_BEHIND_ROBOT.copy)
     position_scale: float = DEFAULT_POSITION_SCALE
     orientation_mode: OrientationMode = OrientationMode.FULL
+    #: R_rm's entries row-major as floats (see :mod:`robots.mat3`), for the per-cycle maps.
+    rotation_entries: Mat3 = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         rotation = np.array(self.rotation, dtype=float)
@@ -82,22 +87,11 @@ class FrameAlignment:
             )
         rotation.setflags(write=False)
         object.__setattr__(self, "rotation", rotation)
+        object.__setattr__(self, "rotation_entries", tuple(rotation.ravel().tolist()))
         object.__setattr__(self, "position_scale", scale)
 
-    def map_displacement(self, master_displacement: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """Δp_r = s · R_rm · Δp_m, written into ``out``."""
-        np.matmul(self.rotation, master_displacement, out=out)
-        out *= self.position_scale
-        return out
-
-    def map_rotation_increment(
-        self, master_increment: np.ndarray, out: np.ndarray, work: np.ndarray
-    ) -> np.ndarray:
-        """ΔR_r = R_rm · ΔR_m · R_rmᵀ (the same rotation, expressed in the robot frame), into ``out``.
-
-        ``master_increment`` is a rotation about axes of the Touch base frame; the result rotates
-        about the corresponding robot-frame axes (axis R_rm·u, same angle). ``work`` is a 3×3 buffer.
-        """
-        np.matmul(self.rotation, master_increment, out=work)
-        np.matmul(work, self.rotation.T, out=out)
-        return out
+    def map_displacement(self, master_displacement: Sequence[float]) -> Vec3:
+        """Δp_r = s · R_rm · Δp_m."""
+        x, y, z = mat3.matvec(self.rotation_entries, master_displacement)
+        s = self.position_scale
+        return (s * x, s * y, s * z)

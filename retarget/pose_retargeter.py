@@ -24,6 +24,7 @@ leave the target exactly as it was.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,11 +32,12 @@ import numpy as np
 from retarget.alignment import FrameAlignment, OrientationMode
 from retarget.clutch import Clutch, ClutchEvent
 from retarget.sample_gate import SampleCounters, SampleGate
+from robots import mat3
 from robots.interfaces import MasterSample
+from robots.mat3 import Mat3, Vec3
 
 #: Below this |z_s0 × z_t| the tool-axis swing is treated as the identity or a half turn.
 _PARALLEL_EPS = 1e-12
-_THREE_I = 3.0 * np.eye(3)
 
 
 @dataclass
@@ -56,20 +58,6 @@ class PoseTarget(Pose):
 
     engaged: bool = False
     just_engaged: bool = False
-
-
-def orthonormalize(rotation: np.ndarray, out: np.ndarray, work: np.ndarray) -> np.ndarray:
-    """Nearest rotation to a near-rotation X by two Björck steps X ← X (3I − XᵀX) / 2 (into ``out``).
-
-    Each step squares the defect, so a 1e-4 defect ends below 1e-15. ``work`` is a 3×3 buffer.
-    """
-    out[:] = rotation
-    for _ in range(2):
-        np.matmul(out.T, out, out=work)
-        np.subtract(_THREE_I, work, out=work)
-        np.matmul(out, work, out=work)
-        np.multiply(work, 0.5, out=out)
-    return out
 
 
 def swing_rotation(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -106,15 +94,15 @@ class PoseRetargeter:
         self.clutch = Clutch(gate if gate is not None else SampleGate())
         self.gate = self.clutch.gate
         self.target = PoseTarget()
-        self._master_p0 = np.zeros(3)
-        self._master_R0 = np.eye(3)
-        self._slave_p0 = np.zeros(3)
+        self._target_rotation = self.target.rotation.reshape(9)  # a view: the entries row-major
+        # The anchor, captured at every engagement (see _engage).
+        self._master_p0: Vec3 = (0.0, 0.0, 0.0)
+        self._slave_p0: Vec3 = (0.0, 0.0, 0.0)
         self._slave_R0 = np.eye(3)
-        self._master_R = np.eye(3)
-        self._dp = np.zeros(3)
-        self._dR = np.eye(3)
-        self._work = np.eye(3)
-        self._work2 = np.eye(3)
+        self._rotation_factor: Mat3 = mat3.IDENTITY  # C · R_s0, C = R_m0ᵀ · R_rmᵀ
+        self._axis_factor: Vec3 = (0.0, 0.0, 1.0)  # C · z_s0
+        self._tool_axis = np.zeros(3)
+        self._swing = np.eye(3)
 
     @property
     def counters(self) -> SampleCounters:
@@ -146,37 +134,53 @@ class PoseRetargeter:
         return target
 
     def _engage(self, sample: MasterSample, slave_pose: Pose) -> None:
-        self._master_p0[:] = sample.position
-        orthonormalize(sample.rotation, self._master_R0, self._work)
-        self._slave_p0[:] = slave_pose.position
+        """Capture the anchor. The FULL map factors as R_t = R_rm · R_m · (C · R_s0) with the
+        engagement's C = R_m0ᵀ · R_rmᵀ, and the tool axis it moves z_s0 to as R_rm · R_m · (C · z_s0),
+        so each cycle costs two products."""
+        self._master_p0 = tuple(sample.position.tolist())
+        self._slave_p0 = tuple(slave_pose.position.tolist())
         self._slave_R0[:] = slave_pose.rotation
+        master_r0 = mat3.orthonormalize(sample.rotation.ravel().tolist())
+        c = mat3.matmul(mat3.transpose(master_r0), mat3.transpose(self.alignment.rotation_entries))
+        slave_r0 = self._slave_R0.ravel().tolist()
+        self._rotation_factor = mat3.matmul(c, slave_r0)
+        self._axis_factor = mat3.matvec(c, slave_r0[2::3])
         self.target.position[:] = slave_pose.position
         self.target.rotation[:] = slave_pose.rotation
 
     def _follow(self, sample: MasterSample) -> None:
         alignment = self.alignment
         target = self.target
-        np.subtract(sample.position, self._master_p0, out=self._dp)
-        alignment.map_displacement(self._dp, out=target.position)
-        target.position += self._slave_p0
+        (x, y, z), (x0, y0, z0) = sample.position.tolist(), self._master_p0
+        dx, dy, dz = alignment.map_displacement((x - x0, y - y0, z - z0))
+        sx, sy, sz = self._slave_p0
+        position = target.position
+        position[0], position[1], position[2] = sx + dx, sy + dy, sz + dz
         mode = alignment.orientation_mode
         if mode is OrientationMode.POSITION:
             target.rotation[:] = self._slave_R0
             return
-        orthonormalize(sample.rotation, self._master_R, self._work)
-        np.matmul(self._master_R, self._master_R0.T, out=self._work2)  # ΔR_m, Touch base axes
-        alignment.map_rotation_increment(self._work2, out=self._dR, work=self._work)  # ΔR_r
+        master_r = mat3.orthonormalize(sample.rotation.ravel().tolist())
+        aligned = mat3.matmul(alignment.rotation_entries, master_r)  # R_rm · R_m
         if mode is OrientationMode.TOOL_AXIS:
-            tool_axis0 = self._slave_R0[:, 2]
-            swing_rotation(tool_axis0, self._dR @ tool_axis0, out=self._dR)
-        np.matmul(self._dR, self._slave_R0, out=target.rotation)
+            self._tool_axis[:] = mat3.matvec(aligned, self._axis_factor)  # ΔR_r · z_s0
+            swing_rotation(self._slave_R0[:, 2], self._tool_axis, out=self._swing)
+            np.matmul(self._swing, self._slave_R0, out=target.rotation)
+            return
+        self._target_rotation[:] = mat3.matmul(aligned, self._rotation_factor)
 
 
 def _check_pose(pose: Pose) -> None:
-    if np.shape(pose.position) != (3,) or np.shape(pose.rotation) != (3, 3):
-        raise ValueError(
-            f"slave_pose must have position (3,) and rotation (3, 3), got "
-            f"{np.shape(pose.position)} and {np.shape(pose.rotation)}"
-        )
-    if not (np.all(np.isfinite(pose.position)) and np.all(np.isfinite(pose.rotation))):
+    """ValueError unless ``pose`` has a (3,) position and a (3, 3) rotation, all finite."""
+    position, rotation = pose.position, pose.rotation
+    if not (isinstance(position, np.ndarray) and position.shape == (3,)) or not (
+        isinstance(rotation, np.ndarray) and rotation.shape == (3, 3)
+    ):
+        if np.shape(position) != (3,) or np.shape(rotation) != (3, 3):
+            raise ValueError(
+                f"slave_pose must have position (3,) and rotation (3, 3), got "
+                f"{np.shape(position)} and {np.shape(rotation)}"
+            )
+        position, rotation = np.asarray(position, dtype=float), np.asarray(rotation, dtype=float)
+    if not all(map(math.isfinite, position.tolist() + rotation.ravel().tolist())):
         raise ValueError("slave_pose.position and slave_pose.rotation must be finite")

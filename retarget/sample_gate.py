@@ -10,8 +10,6 @@ import enum
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from robots.interfaces import MasterSample
 from robots.rotations import rotation_defect
 
@@ -104,16 +102,18 @@ class SampleGate:
 
     def _rejection(self, sample: MasterSample) -> Rejection | None:
         t = sample.t
+        position = sample.position.tolist()
+        rotation = sample.rotation.ravel().tolist()
+        joints = sample.joint_angles.tolist()
         # NaN and ±inf survive a sum (inf − inf is NaN); finite entries only overflow it past 1e308.
-        total = float(sample.position.sum()) + float(sample.rotation.sum()) + float(sample.joint_angles.sum())
-        if not (math.isfinite(t) and math.isfinite(total)):
+        if not (math.isfinite(t) and math.isfinite(sum(position) + sum(rotation) + sum(joints))):
             return Rejection.NON_FINITE
         if (
-            float(np.dot(sample.position, sample.position)) > self.max_position_norm**2
-            or float(np.max(np.abs(sample.joint_angles))) > self.max_joint_angle
+            sum([p * p for p in position]) > self.max_position_norm**2
+            or max(map(abs, joints)) > self.max_joint_angle
         ):
             return Rejection.OUT_OF_RANGE
-        if self.check_rotation and rotation_defect(sample.rotation) > self.rotation_tolerance:
+        if self.check_rotation and rotation_defect(rotation) > self.rotation_tolerance:
             return Rejection.BAD_ROTATION
         if t < self._last_t:
             return Rejection.STALE
