@@ -10,6 +10,7 @@ the joint velocity, acceleration and jerk limits.
 from __future__ import annotations
 
 import math
+import operator
 import re
 from collections import Counter
 from dataclasses import dataclass
@@ -90,8 +91,8 @@ class ReferenceSmoother:
         self._stop_input.control_interface = ruckig.ControlInterface.Velocity
         self._stop_input.target_velocity = np.zeros(self.dof)
         self._stop_input.target_acceleration = np.zeros(self.dof)
-        self._target = np.zeros(self.dof)
         self._target_velocity = np.zeros(self.dof)
+        self._rest = [0.0] * self.dof
         self._seeded = False
         self._planned_duration = 0.0
         self.reference = SmoothedReference(np.zeros(self.dof), np.zeros(self.dof), np.zeros(self.dof))
@@ -116,6 +117,8 @@ class ReferenceSmoother:
         if limits.dof != self.dof:
             raise ValueError(f"limits has {limits.dof} joints, the smoother {self.dof}")
         self.limits = limits
+        self._lower = limits.position_lower.tolist()
+        self._upper = limits.position_upper.tolist()
         for params in (self._input, self._stop_input):
             params.max_velocity = limits.velocity
             params.max_acceleration = limits.acceleration
@@ -153,7 +156,7 @@ class ReferenceSmoother:
         self._input.current_position = q
         self._input.current_velocity = dq
         self._input.current_acceleration = ddq
-        self._target[:] = q
+        self._input.target_position = q
         self._seeded = True
         self._planned_duration = 0.0
         ref = self.reference
@@ -173,24 +176,26 @@ class ReferenceSmoother:
             raise RuntimeError(
                 "ReferenceSmoother.update before reset(): seed it from the measured state first"
             )
-        q_target = np.asarray(q_target, dtype=float)
-        if q_target.shape != (self.dof,):
-            raise ValueError(f"q_target has shape {q_target.shape}, expected ({self.dof},)")
+        if not (isinstance(q_target, np.ndarray) and q_target.shape == (self.dof,)):
+            q_target = np.asarray(q_target, dtype=float)
+            if q_target.shape != (self.dof,):
+                raise ValueError(f"q_target has shape {q_target.shape}, expected ({self.dof},)")
+        # Ruckig's binding takes a list about ten times faster than an array.
+        target = q_target.tolist()
         accepted = False
-        if not np.all(np.isfinite(q_target)):
+        if not all(map(math.isfinite, target)):
             self.rejects["non_finite_target"] += 1
-        elif np.any(q_target < self.limits.position_lower) or np.any(q_target > self.limits.position_upper):
+        elif any(map(operator.lt, target, self._lower)) or any(map(operator.gt, target, self._upper)):
             self.rejects["target_outside_position_limits"] += 1
         else:
-            self._target[:] = q_target
+            self._input.target_position = target
             accepted = True
-        self._input.target_position = self._target
         if accepted and dq_target is not None and np.all(np.isfinite(dq_target)):
             vmax = self.limits.velocity
             np.clip(dq_target, -vmax, vmax, out=self._target_velocity)
+            self._input.target_velocity = self._target_velocity.tolist()
         else:
-            self._target_velocity.fill(0.0)
-        self._input.target_velocity = self._target_velocity
+            self._input.target_velocity = self._rest
         try:
             result = self._otg.update(self._input, self._output)
         except (ruckig.RuckigError, ValueError) as error:
