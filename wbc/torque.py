@@ -139,6 +139,7 @@ class TorqueController:
         self.config.check(n)
         self.dt = float(dt)
         self.n = n
+        self._shape = (n,)
         self.limit = np.array(robot.limits.effort, dtype=float)
         self._negative_limit = -self.limit
         self._model = pin.Model(robot.model)
@@ -148,12 +149,8 @@ class TorqueController:
         self._model_no_gravity.gravity.linear[:] = 0.0
         self._data_no_gravity = self._model_no_gravity.createData()
         self._zeros = np.zeros(n)
-        self._e = np.zeros(n)
-        self._de = np.zeros(n)
         self._tmp = np.zeros(n)
-        self._integral = np.zeros(n)  # ∫e dt, rad·s
-        self._unsaturated = np.zeros(n)
-        self._feedforward = np.zeros(n)
+        self._integral = [0.0] * n  # ∫e dt, rad·s
         self._tau = np.zeros(n)
         self._tau_view = self._tau.view()
         self._tau_view.setflags(write=False)
@@ -166,17 +163,19 @@ class TorqueController:
         limit = DEFAULT_INTEGRAL_SHARE * self.limit if limit is None else limit
         with np.errstate(divide="ignore", invalid="ignore"):
             self._integral_bound = np.where(self.config.ki > 0, limit / self.config.ki, 0.0)  # on ∫e
-        self._negative_integral_bound = -self._integral_bound
-        self._integrate_mask = np.zeros(n, dtype=bool)
-        self._zone_mask = np.zeros(n, dtype=bool)
+        # The per-cycle law runs on float lists (six joints: cheaper than a numpy call per term).
+        self._limit_values = self.limit.tolist()
+        self._integral_bound_values = self._integral_bound.tolist()
         #: Joints whose output was clipped at the torque limit in the latest cycle.
         self.saturated = np.zeros(n, dtype=bool)
         self.counters = TorqueCounters()
 
-    def _saturate(self, x: np.ndarray) -> None:
-        """τ = clip(x, −τ_max, τ_max) (np.minimum/np.maximum: cheaper than np.clip on short vectors)."""
-        np.minimum(x, self.limit, out=self._tau)
-        np.maximum(self._tau, self._negative_limit, out=self._tau)
+    def _saturate(self, x: list[float]) -> None:
+        """τ = clip(x, −τ_max, τ_max), into the output buffer."""
+        self._tau[:] = [
+            limit if v > limit else (-limit if v < -limit else v)
+            for v, limit in zip(x, self._limit_values, strict=True)
+        ]
 
     # ------------------------------------------------------------------ model terms
     def _rnea(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, gravity: bool) -> np.ndarray:
@@ -196,19 +195,23 @@ class TorqueController:
         """g(q), the torque that holds the arm still at q (a fresh array; not for the 1 kHz loop)."""
         return pin.computeGeneralizedGravity(self._model, self._data, np.asarray(q, dtype=float)).copy()
 
-    def _fill_feedforward(
+    def _feedforward(
         self, q: np.ndarray, v: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray
-    ) -> None:
+    ) -> list[float]:
+        """rnea(q, v, q̈_ref) + B q̇_ref with the terms as switched (v: the velocity Coriolis uses)."""
         c = self.config
         v = v if c.coriolis else self._zeros
         a = ddq_ref if c.acceleration else self._zeros
         if c.gravity or c.coriolis or c.acceleration:
-            np.copyto(self._feedforward, self._rnea(q, v, a, c.gravity))
+            model_terms = self._rnea(q, v, a, c.gravity).tolist()
         else:
-            self._feedforward.fill(0.0)
-        if c.friction:
-            np.multiply(c.viscous_friction, dq_ref, out=self._tmp)
-            self._feedforward += self._tmp
+            model_terms = [0.0] * self.n
+        if not c.friction:
+            return model_terms
+        return [
+            t + b * d
+            for t, b, d in zip(model_terms, c.viscous_friction.tolist(), dq_ref.tolist(), strict=True)
+        ]
 
     def feedforward_effort(self, q: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray) -> np.ndarray:
         """The effort to send beside HEBI's position/velocity set-points (the module closes the PID):
@@ -230,14 +233,13 @@ class TorqueController:
         if not (_finite(dq_ref) and _finite(ddq_ref)):
             self.counters.bad_reference += 1
             dq_ref = ddq_ref = self._zeros
-        self._fill_feedforward(q, dq_ref, dq_ref, ddq_ref)
-        self._saturate(self._feedforward)
+        self._saturate(self._feedforward(q, dq_ref, dq_ref, ddq_ref))
         return self._tau_view
 
     # ------------------------------------------------------------------ the control law
     def reset(self) -> None:
         """Clear the integrator and the last-good memory (e.g. on engage)."""
-        self._integral.fill(0.0)
+        self._integral = [0.0] * self.n
         self._has_good_state = False
         self._has_good_reference = False
         self.saturated.fill(False)
@@ -245,17 +247,16 @@ class TorqueController:
     @property
     def integral_torque(self) -> np.ndarray:
         """K_I ∫e dt, the integral term's current torque (a fresh array)."""
-        return self.config.ki * self._integral
+        return self.config.ki * np.array(self._integral)
 
     def _check(self, name: str, x: np.ndarray) -> None:
-        if getattr(x, "shape", None) != (self.n,):
+        if getattr(x, "shape", None) != self._shape:
             raise ValueError(f"{name} must be an array of shape ({self.n},), got {getattr(x, 'shape', x)!r}")
 
     def _safe_hold(self) -> np.ndarray:
         """Gravity compensation at the last good q (zero torque before any good state)."""
         if self._has_good_state:
-            np.copyto(self._tau, pin.computeGeneralizedGravity(self._model, self._data, self._last_q))
-            self._saturate(self._tau)
+            self._saturate(pin.computeGeneralizedGravity(self._model, self._data, self._last_q).tolist())
         else:
             self._tau.fill(0.0)
         self.saturated.fill(False)
@@ -266,7 +267,8 @@ class TorqueController:
     ) -> np.ndarray:
         """One cycle of the law in the module docstring: the saturated joint torque (N·m)."""
         for name, x in (("q", q), ("dq", dq), ("q_ref", q_ref), ("dq_ref", dq_ref), ("ddq_ref", ddq_ref)):
-            self._check(name, x)
+            if getattr(x, "shape", None) != self._shape:
+                self._check(name, x)
         if not (_finite(q) and _finite(dq)):
             self.counters.bad_state += 1
             return self._safe_hold()
@@ -284,43 +286,32 @@ class TorqueController:
             integrate = self.config.integral
 
         c = self.config
-        e, de, tmp, u = self._e, self._de, self._tmp, self._unsaturated
-        np.subtract(q_ref, q, out=e)
-        if c.derivative_on_reference:
-            np.subtract(dq_ref, dq, out=de)
-        else:
-            np.negative(dq, out=de)
-        self._fill_feedforward(q, dq, dq_ref, ddq_ref)
-        np.multiply(c.kp, e, out=u)
-        np.multiply(c.kd, de, out=tmp)
-        u += tmp
-        u += self._feedforward
-        if c.integral:
-            np.multiply(c.ki, self._integral, out=tmp)
-            u += tmp
-        self._saturate(u)
-        np.not_equal(u, self._tau, out=self.saturated)
-        if self.saturated.any():
+        n, dt = self.n, self.dt
+        feedforward = self._feedforward(q, dq, dq_ref, ddq_ref)
+        kp, kd, limits, bounds = c.kp.tolist(), c.kd.tolist(), self._limit_values, self._integral_bound_values
+        ki = c.ki.tolist() if c.integral else [0.0] * n
+        dq_ref_d = dq_ref.tolist() if c.derivative_on_reference else [0.0] * n  # ė = q̇_ref − q̇, or −q̇
+        zone = math.inf if c.integral_zone is None else c.integral_zone
+        integral = self._integral
+        tau = [0.0] * n
+        saturated = [False] * n
+        for i, (qi, dqi, qri, dqri, x) in enumerate(
+            zip(q.tolist(), dq.tolist(), q_ref.tolist(), dq_ref_d, integral, strict=True)
+        ):
+            e = qri - qi
+            u = kp[i] * e + kd[i] * (dqri - dqi) + feedforward[i] + ki[i] * x
+            limit = limits[i]
+            tau[i] = t = limit if u > limit else (-limit if u < -limit else u)
+            # Anti-windup (module docstring): integrate unless e pushes a saturated output further out,
+            # and only inside the zone or when unwinding; then clamp |∫e|.
+            if integrate:
+                if (u - t) * e <= 0.0 and (abs(e) <= zone or e * x < 0.0):
+                    x += e * dt
+                bound = bounds[i]
+                integral[i] = bound if x > bound else (-bound if x < -bound else x)
+            saturated[i] = t != u
+        self._tau[:] = tau
+        self.saturated[:] = saturated
+        if True in saturated:
             self.counters.saturated += 1
-        if integrate:
-            self._integrate(e)
         return self._tau_view
-
-    def _integrate(self, e: np.ndarray) -> None:
-        """∫e += e dt where e does not push a saturated joint further out; then clamp |K_I ∫e|."""
-        tmp = self._tmp
-        np.subtract(self._unsaturated, self._tau, out=tmp)  # > 0 saturated high, < 0 low, 0 inside
-        tmp *= e
-        np.less_equal(tmp, 0.0, out=self._integrate_mask)
-        if self.config.integral_zone is not None:
-            # Inside the zone, or unwinding (e and ∫e of opposite signs): a frozen wound-up integral
-            # would otherwise hold the joint off its reference for good.
-            np.less_equal(np.abs(e, out=tmp), self.config.integral_zone, out=self._zone_mask)
-            np.multiply(e, self._integral, out=tmp)
-            self._zone_mask |= tmp < 0.0
-            self._integrate_mask &= self._zone_mask
-        np.multiply(e, self._integrate_mask, out=tmp)
-        tmp *= self.dt
-        self._integral += tmp
-        np.minimum(self._integral, self._integral_bound, out=self._integral)
-        np.maximum(self._integral, self._negative_integral_bound, out=self._integral)
