@@ -24,6 +24,7 @@ import numpy as np
 from retarget import FrameAlignment, OrientationMode, Pose, PoseRetargeter
 from retarget.haptics import ForceRenderer
 from robots.configuration import Configuration
+from robots.finite import all_finite
 from robots.interfaces import BUTTON_CLUTCH, ArmCommand, ArmState, MasterSample
 from robots.model import RobotModel
 from robots.obstacles import Obstacle
@@ -197,7 +198,8 @@ class TeleopController:
             self.counters.smoother_errors += 1
 
         # Torque layer.
-        if not (np.all(np.isfinite(state.q)) and np.all(np.isfinite(state.dq))):
+        q_finite = all_finite(state.q)
+        if not (q_finite and all_finite(state.dq)):
             self.counters.bad_states += 1
         command = out.command
         if self.position_command:
@@ -210,7 +212,7 @@ class TeleopController:
 
         # Force reflection: sensed wrench, or estimated from joint torques.
         wrench = state.wrench
-        if not (self.settings.use_wrist_sensor and np.all(np.isfinite(wrench))):
+        if not (self.settings.use_wrist_sensor and all_finite(wrench)):
             wrench = self.estimator.update(state, reference.ddq)
             self.counters.wrench_estimated += 1
         out.wrench[:] = wrench
@@ -218,7 +220,7 @@ class TeleopController:
         out.master_force[:] = self.force.update(wrench, self.dt, buttons)
         t_reflect = clock()
 
-        if np.all(np.isfinite(state.q)):
+        if q_finite:
             self.measured.update(state.q)
             placement = self.measured.get_transform(self._tool)
             out.tool_position[:] = placement.translation
@@ -232,13 +234,12 @@ class TeleopController:
         self.counters.cycles += 1
         end = clock()
         stages[:] = (
-            t_retarget - start,
-            t_ik - t_retarget,
-            t_smooth - t_ik,
-            t_torque - t_smooth,
-            t_reflect - t_torque,
+            (t_retarget - start) * 1e-3,
+            (t_ik - t_retarget) * 1e-3,
+            (t_smooth - t_ik) * 1e-3,
+            (t_torque - t_smooth) * 1e-3,
+            (t_reflect - t_torque) * 1e-3,
         )
-        stages *= 1e-3
         out.compute_us[0] = (end - start) * 1e-3
         return out
 
