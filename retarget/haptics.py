@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from retarget.alignment import FrameAlignment
+from robots import mat3
 from robots.interfaces import BUTTON_AUX
 from robots.touch import MAX_CONTINUOUS_FORCE, MAX_FORCE, TouchModel
 
@@ -113,8 +114,7 @@ class ForceRenderer:
         self.thermal_state = 0.0  # h, N²
         self.touch = touch if touch is not None else TouchModel()
         self._jacobian = np.zeros((3, 3))
-        self._desired = np.zeros(3)
-        self._step = np.zeros(3)
+        self._rotation_t = mat3.transpose(self.alignment.rotation_entries)  # R_rmᵀ
         self._torques = np.zeros(3)
         self._aux_held = False
 
@@ -143,39 +143,43 @@ class ForceRenderer:
         self.gain = min(goal, self.gain + ramp) if goal > self.gain else max(goal, self.gain - ramp)
         a = -math.expm1(-dt / self.thermal_time_constant)
         force = self.force
-        contact = wrench_or_force[:3]
-        if not np.all(np.isfinite(contact)):
+        contact = wrench_or_force.tolist()[:3]
+        if not all(map(math.isfinite, contact)):
             self.counters.non_finite += 1
             force[:] = 0.0
             self.thermal_state -= a * self.thermal_state
             return force
 
-        desired = self._desired
-        np.matmul(self.alignment.rotation.T, contact, out=desired)
-        desired *= self.gain * self.force_scale
+        dx, dy, dz = mat3.matvec(self._rotation_t, contact)
+        gain = self.gain * self.force_scale
+        dx, dy, dz = dx * gain, dy * gain, dz * gain
         limit = self._knee_limit()
-        norm = math.sqrt(float(np.dot(desired, desired)))
+        norm = math.sqrt(dx * dx + dy * dy + dz * dz)
         if norm > limit:
-            desired *= limit / norm
+            shrink = limit / norm
+            dx, dy, dz = dx * shrink, dy * shrink, dz * shrink
             self.counters.saturated += 1
 
-        step = self._step
-        np.subtract(desired, force, out=step)
+        fx, fy, fz = force.tolist()
+        sx, sy, sz = dx - fx, dy - fy, dz - fz
         max_step = self.rate_limit * dt
-        step_norm = math.sqrt(float(np.dot(step, step)))
+        step_norm = math.sqrt(sx * sx + sy * sy + sz * sz)
         if step_norm > max_step:
-            step *= max_step / step_norm
+            shrink = max_step / step_norm
+            sx, sy, sz = sx * shrink, sy * shrink, sz * shrink
             self.counters.rate_limited += 1
-        force += step
+        fx, fy, fz = fx + sx, fy + sy, fz + sz
 
         h = self.thermal_state
         budget_sq = h + (self.continuous_force**2 - h) / a
-        norm_sq = float(np.dot(force, force))
+        norm_sq = fx * fx + fy * fy + fz * fz
         if norm_sq > budget_sq:
-            force *= math.sqrt(budget_sq / norm_sq)
+            shrink = math.sqrt(budget_sq / norm_sq)
+            fx, fy, fz = fx * shrink, fy * shrink, fz * shrink
             norm_sq = budget_sq
             self.counters.thermal_clamped += 1
         self.thermal_state = h + a * (norm_sq - h)
+        force[0], force[1], force[2] = fx, fy, fz
         return force
 
     def joint_torques(self, joint_angles: np.ndarray) -> np.ndarray:

@@ -100,32 +100,36 @@ class PassivityController:
         """Refill and return :attr:`force` (N) from the commanded force f_c and the device velocity v
         (m/s), both in the device frame. Non-finite input gives zero force and leaves E unchanged."""
         force = self.force
-        if not (np.all(np.isfinite(force_command)) and np.all(np.isfinite(velocity))):
+        fx, fy, fz = force_command.tolist()
+        vx, vy, vz = velocity.tolist()
+        if not all(map(math.isfinite, (fx, fy, fz, vx, vy, vz))):
             self.counters.non_finite += 1
             self.damping = 0.0
             force[:] = 0.0
             return force
         dt = self.dt
-        force[:] = force_command
+        v_sq = vx * vx + vy * vy + vz * vz
         alpha = 0.0
         if self.enabled:
-            predicted = self.energy - dt * float(np.dot(force_command, velocity))
+            predicted = self.energy - dt * (fx * vx + fy * vy + fz * vz)
             if predicted < 0.0:
-                v_sq = float(np.dot(velocity, velocity))
                 alpha = -predicted / (dt * max(v_sq, self.velocity_floor**2))
                 if alpha > self.max_damping:
                     alpha = self.max_damping
                     self.counters.damping_capped += 1
-                force -= alpha * velocity
+                fx, fy, fz = fx - alpha * vx, fy - alpha * vy, fz - alpha * vz
                 self.counters.activations += 1
-        norm = math.sqrt(float(np.dot(force, force)))
+        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
         if norm > self.max_force:
-            force *= self.max_force / norm
+            shrink = self.max_force / norm
+            fx, fy, fz = fx * shrink, fy * shrink, fz * shrink
         if self.enabled:
-            excess = float(np.dot(force, velocity)) - max(self.energy, 0.0) / dt
+            excess = (fx * vx + fy * vy + fz * vz) - max(self.energy, 0.0) / dt
             if excess > 0.0:
-                force -= (excess / float(np.dot(velocity, velocity))) * velocity
+                along = excess / v_sq
+                fx, fy, fz = fx - along * vx, fy - along * vy, fz - along * vz
                 self.counters.force_bounded += 1
         self.damping = alpha
-        self.energy -= dt * float(np.dot(force, velocity))
+        self.energy -= dt * (fx * vx + fy * vy + fz * vz)
+        force[0], force[1], force[2] = fx, fy, fz
         return force
