@@ -19,6 +19,7 @@ Forward kinematics are those of Harders et al. (2009) as implemented by Ubitrack
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -248,34 +249,45 @@ class TouchModel:
         Raises ValueError when the point is out of reach, or (``check_ranges``) when no solution lies
         inside :attr:`joint_ranges` (naming the joint the Touch's branch violates).
         """
-        candidates = self._inverse_branches(_vector3(position, "position"))
+        position = _vector3(position, "position")
         if not check_ranges:
-            return candidates[0]
+            return np.array(self.base_angles(position.tolist()))
+        candidates = self._inverse_branches(position)
         for angles in candidates:
             if self._range_violation(angles) is None:
                 return angles
         raise ValueError(self._range_violation(candidates[0]))
 
+    def base_angles(self, centre: Sequence[float]) -> tuple[float, float, float]:
+        """The Touch's usual branch of :meth:`inverse_position` (r > 0, γ < 0; no range check) for the
+        gimbal centre ``centre`` (m, three floats), as floats. ValueError when out of reach."""
+        return next(self._branches(centre))
+
     def _inverse_branches(self, position: np.ndarray) -> list[np.ndarray]:
-        d = position - self.origin
-        z = d[2] + self.l1
-        r = math.hypot(d[0], z)
-        h = d[1] - self.l2
+        return [np.array(angles) for angles in self._branches(position.tolist())]
+
+    def _branches(self, centre: Sequence[float]) -> Iterator[tuple[float, float, float]]:
+        """The closed-form solutions of :meth:`inverse_position`, the usual branch first; raises
+        ValueError (on the first ``next``) when ``centre`` is out of reach."""
+        x, y, z = centre
+        ox, oy, oz = self.origin.tolist()
+        dx, dy, dz = x - ox, y - oy, z - oz
+        z = dz + self.l1
+        r = math.hypot(dx, z)
+        h = dy - self.l2
         cos_gamma = (r * r + h * h - self.l1**2 - self.l2**2) / (2.0 * self.l1 * self.l2)
         if r < 1e-9 or not -1.0 <= cos_gamma <= 1.0:
             raise ValueError(
-                f"position {position} m is out of the Touch's reach "
+                f"position {np.array(centre)} m is out of the Touch's reach "
                 f"(distance from the shoulder {math.hypot(r, h):.4f} m, links {self.l1} + {self.l2} m)"
             )
-        branches = []
         for reach in (r, -r):  # wrist in front of the base axis (r > 0), or behind it
-            theta1 = math.atan2(-d[0] / reach, z / reach)
+            theta1 = math.atan2(-dx / reach, z / reach)
             for gamma in (-math.acos(cos_gamma), math.acos(cos_gamma)):
                 a = math.atan2(h, reach) - math.atan2(
                     self.l2 * math.sin(gamma), self.l1 + self.l2 * math.cos(gamma)
                 )
-                branches.append(np.array([theta1, _wrap(a), _wrap(a + gamma + math.pi / 2.0)]))
-        return branches
+                yield (theta1, _wrap(a), _wrap(a + gamma + math.pi / 2.0))
 
     def inverse_tip_position(
         self,

@@ -38,13 +38,19 @@ from __future__ import annotations
 
 import bisect
 import math
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from robots.finite import all_finite
 from robots.interfaces import MasterSample
+from robots.mat3 import Vec3
 from robots.touch import MAX_FORCE, REPORTED_ORIGIN, SERVO_RATE, TouchModel
+
+#: A unit quaternion (w, x, y, z) as floats.
+Quaternion = tuple[float, float, float, float]
 
 #: Apparent mass at the stylus tip (kg), datasheet ≈ 45 g.
 TIP_MASS = 0.045
@@ -123,7 +129,7 @@ def _quaternion(r: np.ndarray) -> np.ndarray:
     return np.array(q) / math.sqrt(sum(c * c for c in q))
 
 
-def _quaternion_matrix(q: np.ndarray, out: np.ndarray) -> np.ndarray:
+def _quaternion_matrix(q: Quaternion, out: np.ndarray) -> np.ndarray:
     """Rotation matrix of unit quaternion (w, x, y, z), into ``out``."""
     w, x, y, z = q
     out[0, 0], out[0, 1], out[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
@@ -132,17 +138,13 @@ def _quaternion_matrix(q: np.ndarray, out: np.ndarray) -> np.ndarray:
     return out
 
 
-def _slerp(q0: np.ndarray, q1: np.ndarray, s: float, out: np.ndarray) -> np.ndarray:
+def _slerp(q0: Quaternion, q1: Quaternion, theta: float, sin_theta: float, s: float) -> Quaternion:
     """Spherical interpolation q(s) = [sin((1−s)θ)·q0 + sin(sθ)·q1] / sin θ, cos θ = q0·q1 ≥ 0."""
-    cos_theta = min(1.0, float(np.dot(q0, q1)))
-    theta = math.acos(cos_theta)
     if theta < 1e-9:
-        out[:] = q0
-        return out
-    sin_theta = math.sin(theta)
-    np.multiply(q0, math.sin((1.0 - s) * theta) / sin_theta, out=out)
-    out += q1 * (math.sin(s * theta) / sin_theta)
-    return out
+        return q0
+    a = math.sin((1.0 - s) * theta) / sin_theta
+    b = math.sin(s * theta) / sin_theta
+    return (q0[0] * a + q1[0] * b, q0[1] * a + q1[1] * b, q0[2] * a + q1[2] * b, q0[3] * a + q1[3] * b)
 
 
 def gimbal_angles(model: TouchModel, joint_angles: np.ndarray, rotation: np.ndarray) -> np.ndarray:
@@ -154,19 +156,25 @@ def gimbal_angles(model: TouchModel, joint_angles: np.ndarray, rotation: np.ndar
     M = Rx(θ3)·Ry(θ1)·R = Ry(a)·Rx(b)·Rz(c) with a = g4, b = −g5, c = −g6, so b = asin(−M₁₂),
     a = atan2(M₀₂, M₂₂), c = atan2(M₁₀, M₁₁) — the branch with |g5| ≤ 90°.
     """
+    angles = _gimbal_values(model.gimbal_offsets.tolist(), joint_angles, rotation.ravel().tolist())
+    return np.array(angles)
+
+
+def _gimbal_values(
+    offsets: Sequence[float], joint_angles: Sequence[float], r: Sequence[float]
+) -> tuple[float, float, float]:
+    """:func:`gimbal_angles` on floats: ``r`` is the rotation's nine entries row-major."""
     c1, s1 = math.cos(joint_angles[0]), math.sin(joint_angles[0])
     c3, s3 = math.cos(joint_angles[2]), math.sin(joint_angles[2])
-    r = rotation.tolist()
     # rows of Ry(θ1)·R: A0 = c1·R0 + s1·R2, A1 = R1, A2 = −s1·R0 + c1·R2; then M = Rx(θ3)·A
-    m02 = c1 * r[0][2] + s1 * r[2][2]
-    a2 = [-s1 * r[0][k] + c1 * r[2][k] for k in range(3)]
-    m1 = [c3 * r[1][k] - s3 * a2[k] for k in range(3)]
-    m22 = s3 * r[1][2] + c3 * a2[2]
-    b = math.atan2(-m1[2], math.hypot(m1[0], m1[1]))
+    m02 = c1 * r[2] + s1 * r[8]
+    a20, a21, a22 = -s1 * r[0] + c1 * r[6], -s1 * r[1] + c1 * r[7], -s1 * r[2] + c1 * r[8]
+    m10, m11, m12 = c3 * r[3] - s3 * a20, c3 * r[4] - s3 * a21, c3 * r[5] - s3 * a22
+    m22 = s3 * r[5] + c3 * a22
+    b = math.atan2(-m12, math.hypot(m10, m11))
     a = math.atan2(m02, m22)
-    c = math.atan2(m1[0], m1[1])
-    offsets = model.gimbal_offsets
-    return np.array([a - offsets[0], -b - offsets[1], -c - offsets[2]])
+    c = math.atan2(m10, m11)
+    return (a - offsets[0], -b - offsets[1], -c - offsets[2])
 
 
 class OperatorScript:
@@ -186,7 +194,19 @@ class OperatorScript:
             if np.dot(quaternions[i - 1], quaternions[i]) < 0.0:
                 quaternions[i] = -quaternions[i]
         self._quaternions = np.array(quaternions)
-        self._q = np.zeros(4)
+        # Per-cycle lookups on floats: waypoint positions, segment velocities, quaternions, slerp arcs.
+        self._position_values = [tuple(p) for p in self._positions.tolist()]
+        self._velocity_values = [
+            tuple(((self._positions[i + 1] - self._positions[i]) / (t1 - t0)).tolist())
+            if t1 > t0
+            else (0.0,) * 3
+            for i, (t0, t1) in enumerate(zip(self._times, self._times[1:], strict=False))
+        ]
+        self._quaternion_values = [tuple(q) for q in self._quaternions.tolist()]
+        self._arcs = []
+        for q0, q1 in zip(self._quaternions, self._quaternions[1:], strict=False):
+            theta = math.acos(min(1.0, float(np.dot(q0, q1))))
+            self._arcs.append((theta, math.sin(theta)))
 
     @property
     def velocity_jumps(self) -> list[tuple[float, np.ndarray]]:
@@ -209,30 +229,41 @@ class OperatorScript:
 
     def sample(self, t: float, position: np.ndarray, velocity: np.ndarray, rotation: np.ndarray) -> int:
         """Fill the hand's position, velocity and rotation at ``t`` in place; return the buttons."""
-        i = self.hand(t, position, velocity)
-        last = len(self._times) - 1
-        if i < 0 or i >= last:  # before the first or after the last waypoint: at rest on it
-            _quaternion_matrix(self._quaternions[max(i, 0)], rotation)
+        self.hand(t, position, velocity)
+        return self.orientation(t, rotation)
+
+    def orientation(self, t: float, rotation: np.ndarray) -> int:
+        """Fill the stylus rotation at ``t`` in place; return the buttons."""
+        times = self._times
+        i = bisect.bisect_right(times, t) - 1
+        if i < 0 or i + 1 >= len(times):  # before the first or after the last waypoint: at rest on it
+            _quaternion_matrix(self._quaternion_values[max(i, 0)], rotation)
             return self.waypoints[max(i, 0)].buttons
-        s = (t - self._times[i]) / (self._times[i + 1] - self._times[i])
-        _quaternion_matrix(_slerp(self._quaternions[i], self._quaternions[i + 1], s, self._q), rotation)
+        s = (t - times[i]) / (times[i + 1] - times[i])
+        theta, sin_theta = self._arcs[i]
+        q0, q1 = self._quaternion_values[i], self._quaternion_values[i + 1]
+        _quaternion_matrix(_slerp(q0, q1, theta, sin_theta, s), rotation)
         return self.waypoints[i].buttons
 
     def hand(self, t: float, position: np.ndarray, velocity: np.ndarray) -> int:
         """Fill the hand's position (m) and velocity (m/s) at ``t``; return the index of the last
         waypoint at or before t (−1 before the first). At a waypoint time the velocity is that of
         the segment starting there (right-continuous)."""
-        i = bisect.bisect_right(self._times, t) - 1
-        if i < 0 or i + 1 >= len(self._times):
-            position[:] = self._positions[max(i, 0)]
-            velocity[:] = 0.0
-            return i
-        t0, t1 = self._times[i], self._times[i + 1]
-        np.subtract(self._positions[i + 1], self._positions[i], out=velocity)
-        velocity /= t1 - t0
-        np.multiply(velocity, t - t0, out=position)
-        position += self._positions[i]
+        i, p, v = self.hand_state(t)
+        position[:] = p
+        velocity[:] = v
         return i
+
+    def hand_state(self, t: float) -> tuple[int, Vec3, Vec3]:
+        """:meth:`hand` as floats: (waypoint index, hand position, hand velocity)."""
+        times = self._times
+        i = bisect.bisect_right(times, t) - 1
+        if i < 0 or i + 1 >= len(times):
+            return i, self._position_values[max(i, 0)], (0.0, 0.0, 0.0)
+        vx, vy, vz = self._velocity_values[i]
+        px, py, pz = self._position_values[i]
+        elapsed = t - times[i]
+        return i, (vx * elapsed + px, vy * elapsed + py, vz * elapsed + pz), (vx, vy, vz)
 
 
 @dataclass
@@ -276,21 +307,17 @@ class SimulatedTouch:
         self.counters = TouchSimCounters()
         self._lower = self.model.joint_ranges[:, 0].tolist()
         self._upper = self.model.joint_ranges[:, 1].tolist()
+        self._gimbal_offsets = self.model.gimbal_offsets.tolist()
         self._force = np.zeros(3)
-        self._hand_position = np.zeros(3)
-        self._hand_velocity = np.zeros(3)
-        self._error = np.zeros(3)
-        self._error_rate = np.zeros(3)
-        self._scratch = np.zeros(3)
-        self._force_offset = np.zeros(3)  # f/k
-        self._previous = np.zeros(3)
+        self._force_offset: Vec3 = (0.0, 0.0, 0.0)  # f/k
+        self._phi_key: tuple[float, ...] = ()
+        self._phi = (1.0, 0.0, 0.0, 1.0)
         self._closed = False
         self._sample = MasterSample()
         sample = self._sample
-        sample.buttons = self.script.sample(0.0, sample.position, self._hand_velocity, sample.rotation)
-        self._joints = np.zeros(3)
-        self._previous[:] = sample.position
-        self._update_kinematics(dt=None)
+        sample.buttons = self.script.sample(0.0, sample.position, np.zeros(3), sample.rotation)
+        self._joints: Vec3 = (0.0, 0.0, 0.0)
+        self._update_kinematics(None, None)
 
     @property
     def natural_frequency(self) -> float:
@@ -314,58 +341,66 @@ class SimulatedTouch:
         force is scaled down to it (direction kept) and counted."""
         self._check_open()
         f = np.asarray(force, dtype=float)
-        if f.shape != (3,) or not np.all(np.isfinite(f)):
+        if f.shape != (3,) or not all_finite(f):
             raise ValueError(f"force must be 3 finite numbers (N), got {force!r}")
-        magnitude = math.sqrt(float(f @ f))
+        fx, fy, fz = f.tolist()
+        magnitude = math.sqrt(fx * fx + fy * fy + fz * fz)
         if magnitude > self.max_force:
             self.counters.saturated_forces += 1
-            np.multiply(f, self.max_force / magnitude, out=self._force)
-        else:
-            self._force[:] = f
-        np.divide(self._force, self.stiffness, out=self._force_offset)
+            shrink = self.max_force / magnitude
+            fx, fy, fz = fx * shrink, fy * shrink, fz * shrink
+        rendered = self._force
+        rendered[0], rendered[1], rendered[2] = fx, fy, fz
+        k = self.stiffness
+        self._force_offset = (fx / k, fy / k, fz / k)
 
     def step(self, dt: float = 1.0 / SERVO_RATE) -> MasterSample:
         """Advance the hand, the tip dynamics and the kinematics by ``dt`` (s); returns the sample."""
         self._check_open()
-        if not (_is_number(dt) and math.isfinite(dt) and dt > 0):
+        if not ((type(dt) is float or _is_number(dt)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive finite number (s), got {dt!r}")
         sample = self._sample
         t0, t1 = sample.t, sample.t + dt
-        self._previous[:] = sample.position
+        previous = sample.position.tolist()
+        tip, tip_velocity = previous, sample.velocity.tolist()
         start = t0
         for end in [*self.script.breakpoints(t0, t1), t1]:
-            self._advance(start, end - start)
+            tip, tip_velocity = self._advance(start, end - start, tip, tip_velocity)
             start = end
+        position, velocity = sample.position, sample.velocity
+        position[0], position[1], position[2] = tip
+        velocity[0], velocity[1], velocity[2] = tip_velocity
         sample.t = t1
-        sample.buttons = self.script.sample(t1, self._hand_position, self._hand_velocity, sample.rotation)
-        self._update_kinematics(dt)
+        sample.buttons = self.script.orientation(t1, sample.rotation)
+        self._update_kinematics(previous, dt)
         return sample
 
-    def _advance(self, t: float, tau: float) -> None:
+    def _advance(
+        self, t: float, tau: float, tip: Sequence[float], velocity: Sequence[float]
+    ) -> tuple[Vec3, Vec3]:
         """Exact update over [t, t + τ] with the hand on one segment: e′ = h − p + f/k, ė = ḣ − v,
-        (e′, ė) ← Φ(τ)·(e′, ė), then p = h(t + τ) − e′ + f/k and v = ḣ − ė."""
-        sample = self._sample
-        h, hv, error, rate = self._hand_position, self._hand_velocity, self._error, self._error_rate
-        self.script.hand(t, h, hv)
-        np.subtract(h, sample.position, out=error)
-        error += self._force_offset
-        np.subtract(hv, sample.velocity, out=rate)
+        (e′, ė) ← Φ(τ)·(e′, ė), then p = h(t + τ) − e′ + f/k and v = ḣ − ė; returns (p, v)."""
+        _, (hx, hy, hz), (ux, uy, uz) = self.script.hand_state(t)
+        ox, oy, oz = self._force_offset
+        px, py, pz = tip
+        vx, vy, vz = velocity
+        ex, ey, ez = hx - px + ox, hy - py + oy, hz - pz + oz
+        rx, ry, rz = ux - vx, uy - vy, uz - vz
         f11, f12, f21, f22 = self._transition(tau)
-        np.multiply(error, f11, out=self._scratch)
-        self._scratch += f12 * rate  # e′(t + τ)
-        rate *= f22
-        rate += f21 * error  # ė(t + τ)
+        qx, qy, qz = ex * f11 + f12 * rx, ey * f11 + f12 * ry, ez * f11 + f12 * rz  # e′(t + τ)
+        rx, ry, rz = rx * f22 + f21 * ex, ry * f22 + f21 * ey, rz * f22 + f21 * ez  # ė(t + τ)
         # p = h + ḣ·τ − e′ + f/k
-        np.multiply(hv, tau, out=sample.position)
-        sample.position += h
-        sample.position -= self._scratch
-        sample.position += self._force_offset
-        np.subtract(hv, rate, out=sample.velocity)
+        new_tip = (ux * tau + hx - qx + ox, uy * tau + hy - qy + oy, uz * tau + hz - qz + oz)
+        return new_tip, (ux - rx, uy - ry, uz - rz)
 
     def _transition(self, tau: float) -> tuple[float, float, float, float]:
         """Φ(τ) = exp(A·τ) for A = [[0, 1], [−ω², −2ζω]] (ω² = k/m, 2ζω = b/m), by
         exp(A·τ) = e^{sτ}·[C·I + S·(A − s·I)], s = −ζω, q² = s² − ω², C = cosh qτ, S = sinh(qτ)/q
-        (cos / sin for q² < 0; C = 1, S = τ for q = 0), row-major."""
+        (cos / sin for q² < 0; C = 1, S = τ for q = 0), row-major. The last one is reused while τ,
+        k, b and m stay the same (every regular servo step)."""
+        key = (tau, self.stiffness, self.damping, self.mass)
+        if key == self._phi_key:
+            return self._phi
         w2 = self.stiffness / self.mass
         zw = self.damping / (2.0 * self.mass)
         q2 = zw * zw - w2
@@ -378,53 +413,52 @@ class SimulatedTouch:
         else:
             c, sn = 1.0, tau
         decay = math.exp(-zw * tau)
-        return decay * (c + sn * zw), decay * sn, -decay * sn * w2, decay * (c - sn * zw)
+        self._phi_key = key
+        self._phi = (decay * (c + sn * zw), decay * sn, -decay * sn * w2, decay * (c - sn * zw))
+        return self._phi
 
     def close(self) -> None:
         """Stop the device: it renders no force and produces no samples afterwards."""
         self._closed = True
         self._force[:] = 0.0
-        self._force_offset[:] = 0.0
+        self._force_offset = (0.0, 0.0, 0.0)
 
     # --- internals ------------------------------------------------------------------------------
 
-    def _centre(self, tip: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-        """Gimbal centre p + tip_offset·R[:, 2] (the model's tip is tip_offset along −z)."""
-        return tip + self.model.tip_offset * rotation[:, 2]
-
-    def _update_kinematics(self, dt: float | None) -> None:
-        """Joint and gimbal angles of the current tip pose; hard stops where they leave the ranges."""
+    def _update_kinematics(self, previous: Sequence[float] | None, dt: float | None) -> None:
+        """Joint and gimbal angles of the current tip pose; hard stops where they leave the ranges
+        (``previous``: the tip position before this step of ``dt``, for the velocity of the motion made)."""
         sample = self._sample
+        r = sample.rotation.ravel().tolist()
+        px, py, pz = sample.position.tolist()
+        d = self.model.tip_offset  # gimbal centre p + tip_offset·R[:, 2] (the tip is along −z)
         try:
-            joints = self.model.inverse_position(
-                self._centre(sample.position, sample.rotation), check_ranges=False
-            )
+            joints = self.model.base_angles((px + d * r[2], py + d * r[5], pz + d * r[8]))
         except ValueError:  # out of reach: the arm stays where it was
             joints = self._joints
             reachable = False
         else:
             reachable = True
-        gimbals = gimbal_angles(self.model, joints, sample.rotation)
+        gimbals = _gimbal_values(self._gimbal_offsets, joints, r)
         if reachable and self._inside_ranges(joints, gimbals):
             self._joints = joints
         else:
             self.counters.clamped_steps += 1
             clamped_joints, clamped_gimbals = self.model.clamp_to_ranges(joints, gimbals)
-            self._joints = clamped_joints
-            gimbals = clamped_gimbals
+            self._joints = tuple(clamped_joints.tolist())
+            gimbals = tuple(clamped_gimbals.tolist())
             tip, rotation = self.model.forward(clamped_joints, clamped_gimbals)
             sample.position[:] = tip
             sample.rotation[:] = rotation
             if dt is not None:
-                np.subtract(tip, self._previous, out=sample.velocity)
+                np.subtract(tip, previous, out=sample.velocity)
                 sample.velocity /= dt
         sample.joint_angles[:] = self._joints
         sample.gimbal_angles[:] = gimbals
 
-    def _inside_ranges(self, joints: np.ndarray, gimbals: np.ndarray) -> bool:
-        lower, upper = self._lower, self._upper
-        angles = joints.tolist() + gimbals.tolist()
-        return all(lower[i] <= angles[i] <= upper[i] for i in range(6))
+    def _inside_ranges(self, joints: Sequence[float], gimbals: Sequence[float]) -> bool:
+        angles = (*joints, *gimbals)
+        return all(map(operator.le, self._lower, angles)) and all(map(operator.le, angles, self._upper))
 
     def _check_open(self) -> None:
         if self._closed:
