@@ -7,12 +7,15 @@ STAMP  := $(VENV)/.installed
 .PHONY: demo test lint bench clean
 
 # (Re)create the venv when it is missing, or stale: older than pyproject.toml or built by another python.
-$(STAMP): pyproject.toml
+# The build requirements go in first and the package builds without isolation, so that the compiled
+# IK kernel links the very Pinocchio/coal libraries the venv runs (setup.py); editing the kernel rebuilds.
+$(STAMP): pyproject.toml setup.py wbc/_ik_kernel.cpp
 	@if [ ! -x $(PY) ] || ! $(PY) -c 'import sys; sys.exit(0)' 2>/dev/null || \
 	   [ "$$($(PY) -c 'import sys; print(sys.version_info[:2])')" != "$$($(PYTHON) -c 'import sys; print(sys.version_info[:2])')" ]; then \
 	  rm -rf $(VENV); $(PYTHON) -m venv $(VENV); fi
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e ".[all]"
+	$(PY) -m pip install --quiet $$($(PY) -c 'import tomllib; print(" ".join(tomllib.load(open("pyproject.toml", "rb"))["build-system"]["requires"]))')
+	$(PY) -m pip install --quiet --no-build-isolation -e ".[all]"
 	@touch $(STAMP)
 
 demo: $(STAMP)

@@ -27,36 +27,49 @@ def check_vector(value: np.ndarray, size: int, name: str = "q") -> np.ndarray:
 
 
 class Configuration:
-    """Joint configuration ``q`` of a :class:`RobotModel` with its kinematics up to date.
+    """Joint configuration ``q`` of a :class:`RobotModel` with its kinematics.
 
-    After :meth:`update`, frame placements ``oMf`` and joint Jacobians are current, so
-    :meth:`get_transform` and :meth:`get_frame_jacobian` cost no more forward kinematics.
+    :meth:`update` sets q; the kinematics (frame placements ``oMf``, joint placements and Jacobians)
+    are computed once, on the first read of :attr:`data` after it, so :meth:`get_transform` and
+    :meth:`get_frame_jacobian` cost no more forward kinematics, and a solver that runs its own
+    (:class:`wbc.native_ik.NativeIK`) costs none in Python.
     """
 
     def __init__(self, robot: RobotModel, q: np.ndarray | None = None) -> None:
         self.robot = robot
         self.model = robot.model
-        self.data = robot.model.createData()
+        self._data = robot.model.createData()
         self.collision_model = robot.collision_model
         self.collision_data = pin.GeometryData(robot.collision_model)
         self._q = np.zeros(robot.model.nq)
-        self._jacobian = np.zeros((6, robot.model.nv))
+        self._q_view = self._q.view()
+        self._q_view.setflags(write=False)
+        self._stale = True
+        self._step = np.zeros(robot.model.nv)
+        # q ⊕ δ is q + δ when every joint has nq = nv (revolute with limits, prismatic).
+        self._vector_space = all(joint.nq == joint.nv for joint in robot.model.joints)
         self.update(pin.neutral(robot.model) if q is None else q)
 
     @property
     def q(self) -> np.ndarray:
         """The current joint vector (a read-only view)."""
-        view = self._q.view()
-        view.setflags(write=False)
-        return view
+        return self._q_view
+
+    @property
+    def data(self) -> pin.Data:
+        """Pinocchio data with forward kinematics, frame placements and joint Jacobians for ``q``."""
+        if self._stale:
+            pin.computeJointJacobians(self.model, self._data, self._q)
+            pin.updateFramePlacements(self.model, self._data)
+            self._stale = False
+        return self._data
 
     def update(self, q: np.ndarray) -> None:
-        """Set ``q`` and recompute forward kinematics, frame placements and joint Jacobians."""
+        """Set ``q`` (its kinematics follow on the next read of :attr:`data`)."""
         if not (isinstance(q, np.ndarray) and q.shape == self._q.shape and math.isfinite(q.dot(q))):
             q = check_vector(q, self.model.nq)  # the slow path names what is wrong
         self._q[:] = q
-        pin.computeJointJacobians(self.model, self.data, self._q)
-        pin.updateFramePlacements(self.model, self.data)
+        self._stale = True
 
     def get_transform(self, frame_id: int) -> pin.SE3:
         """Placement of a frame in the base frame, ``oMf`` (not copied: read it before the next update)."""
@@ -71,5 +84,13 @@ class Configuration:
         return pin.integrate(self.model, self._q, v * dt)
 
     def integrate_inplace(self, v: np.ndarray, dt: float) -> None:
-        """Move the configuration by ``v dt`` and update the kinematics."""
-        self.update(self.integrate(v, dt))
+        """Move the configuration by ``v dt``; ValueError (q unchanged) unless v is finite."""
+        if not self._vector_space:
+            self.update(self.integrate(v, dt))
+            return
+        step = self._step
+        np.multiply(v, dt, out=step)
+        if not math.isfinite(step.dot(step)):
+            raise ValueError(f"joint velocity must be finite, got {v}")
+        self._q += step
+        self._stale = True

@@ -133,7 +133,6 @@ class FrameTask(_FrameTaskBase):
         self._row_scale = np.empty(6)
         super().__init__(frame, 6, cost, gain, lm_damping)
         self._F = np.empty((3, 3))
-        self._target_rotation = np.eye(3)
 
     def set_target(self, position: np.ndarray, rotation: np.ndarray) -> None:
         """Target position (3,) in m and rotation (3×3) in the base frame; ValueError (target unchanged)
@@ -149,11 +148,6 @@ class FrameTask(_FrameTaskBase):
         # b = α w ∘ e with e_R = log3(E) = −log3(Eᵀ): the fast path evaluates log3(Eᵀ), flipped here.
         self._row_scale[:3] = self._weighted_gain[:3]
         self._row_scale[3:] = -self._weighted_gain[3:]
-
-    def _store_target(self, position: np.ndarray | None, rotation: np.ndarray | None) -> None:
-        super()._store_target(position, rotation)
-        if rotation is not None:
-            self._target_rotation[:] = rotation
 
     def compute_error(self, configuration: Configuration) -> np.ndarray:
         self._prepare(configuration)
@@ -174,7 +168,7 @@ class FrameTask(_FrameTaskBase):
         Uses Eᵀ = R* Rᵀ: Jlog3(Eᵀ) = Jlog3(E)ᵀ and log3(Eᵀ) = −log3(E), which saves two transposes."""
         self._prepare(configuration)
         F, S = self._F, self._S
-        np.dot(self._target_rotation, self._rotation_view.T, out=F)
+        np.dot(self._target_rotation_t.T, self._rotation_view.T, out=F)
         np.multiply(pin.Jlog3(F), self._orientation_weights, out=S[3:, 3:])
         np.dot(S, self._frame_jacobian(configuration), out=A)
         np.subtract(self._position_view, self._target_position, out=b[:3])

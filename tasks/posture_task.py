@@ -61,7 +61,8 @@ class PostureTask(_JointSpaceTask):
         target: np.ndarray | None = None,
     ) -> None:
         super().__init__(cost, gain, lm_damping)
-        self._target: np.ndarray | None = None
+        self._target: np.ndarray | None = None  # written in place once sized (a compiled solver reads it)
+        self._has_target = False
         self._vector_space = False
         if target is not None:
             self.set_target(target)
@@ -70,7 +71,12 @@ class PostureTask(_JointSpaceTask):
         """Target posture (nq,); ValueError (target unchanged) unless finite and of the model's size."""
         q = np.asarray(q, dtype=float)
         size = self._model.nq if self._model is not None else q.size
-        self._target = check_vector(q, size, "PostureTask target").copy()
+        q = check_vector(q, size, "PostureTask target")
+        if self._target is not None and self._target.shape == q.shape:
+            self._target[:] = q
+        else:
+            self._target = q.copy()
+        self._has_target = True
 
     def set_target_from_configuration(self, configuration: Configuration) -> None:
         """Target the posture of ``configuration``."""
@@ -83,19 +89,21 @@ class PostureTask(_JointSpaceTask):
             raise ValueError(
                 f"PostureTask target has shape {self._target.shape}, the model has nq = {model.nq}"
             )
+        if self._target is None:
+            self._target = np.zeros(model.nq)
         # On vector-space joints (revolute with limits, prismatic: nq = nv each) q ⊖ q* is q − q*.
         self._vector_space = all(joint.nq == joint.nv for joint in model.joints)
 
     def compute_error(self, configuration: Configuration) -> np.ndarray:
         self._prepare(configuration)
-        if self._target is None:
+        if not self._has_target:
             raise ValueError("PostureTask: no target set; call set_target first")
         return pin.difference(configuration.model, self._target, configuration.q)
 
     def fill_weighted_rows(self, configuration: Configuration, A: np.ndarray, b: np.ndarray) -> float:
         """A = diag(w), b = α w ∘ (q ⊖ q*), μ = λ‖b‖² (in place)."""
         self._prepare(configuration)
-        if self._vector_space and self._target is not None:
+        if self._vector_space and self._has_target:
             np.subtract(configuration.q, self._target, out=b)
             np.multiply(b, self._weighted_gain, out=b)
         else:

@@ -23,6 +23,7 @@ See ``examples/custom_task.py``.
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 import numpy as np
 import pinocchio as pin
@@ -77,6 +78,10 @@ class Task:
     Levenberg–Marquardt damping (see the module docstring).
     """
 
+    #: Bumped by every change of any task's cost, gain or damping, so that a compiled solver holding
+    #: copies of them (:class:`wbc.native_ik.NativeIK`) knows when to read them again.
+    revision: ClassVar[int] = 0
+
     def __init__(
         self, dim: int, cost: float | np.ndarray, gain: float = 1.0, lm_damping: float = 0.0
     ) -> None:
@@ -110,6 +115,7 @@ class Task:
         """Store a checked cost vector and the per-component product α w used by the fast paths."""
         self._cost = cost
         self._weighted_gain = cost * self._gain
+        Task.revision += 1
 
     @property
     def lm_damping(self) -> float:
@@ -118,6 +124,7 @@ class Task:
     @lm_damping.setter
     def lm_damping(self, value: float) -> None:
         self._lm_damping = check_non_negative(value, f"{type(self).__name__}.lm_damping")
+        Task.revision += 1
 
     def bind(self, model: pin.Model) -> None:
         """Resolve names (frames, joints) against ``model``; ValueError if one is unknown.

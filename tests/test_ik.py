@@ -29,16 +29,20 @@ from tasks import (
     VelocityLimit,
 )
 from wbc.ik import DifferentialIK, IKStatus
+from wbc.native_ik import NativeIK
 
 ROBOT = load_robot("a2085")
 EE = "end_effector"
 DT = 1e-3
 BOX = Obstacle("box", "box", pos=np.array([0.45, -0.1, 0.02]), size=np.array([0.2, 0.3, 0.1]))
+#: Both implementations of the QP: the Python path and the compiled kernel (tests/test_native_ik.py
+#: holds them equal; the properties below are asserted of each).
+SOLVERS = pytest.mark.parametrize("solver", [DifferentialIK, NativeIK], ids=["python", "native"])
 #: A joint velocity sign reversal: v_i(k)·v_i(k−1) < 0 with both |v_i| above this (rad/s).
 REVERSAL_THRESHOLD = 1e-3
 
 
-def make_solver(q0=HOME, collision=None, qp_solver=None, lm_damping=1.0, accel=False):
+def make_solver(q0=HOME, collision=None, qp_solver=None, lm_damping=1.0, accel=False, solver=DifferentialIK):
     config = Configuration(ROBOT, q0)
     frame = FrameTask(EE, 1.0, 1.0, lm_damping=lm_damping)
     frame.set_target_from_configuration(config)
@@ -46,7 +50,8 @@ def make_solver(q0=HOME, collision=None, qp_solver=None, lm_damping=1.0, accel=F
     if accel:
         limits.append(AccelerationLimit(ROBOT.limits))
     tasks = [frame, PostureTask(1e-3, target=HOME), DampingTask(1e-6)]
-    return config, frame, DifferentialIK(config, tasks, limits, collision, qp_solver=qp_solver)
+    options = {"qp_solver": qp_solver} if qp_solver is not None else {}
+    return config, frame, solver(config, tasks, limits, collision, **options)
 
 
 def ee_pose(q: np.ndarray) -> pin.SE3:
@@ -85,10 +90,11 @@ def kkt_residual(H, g, box, G, h, v, tol=1e-7):
     return residual / np.linalg.norm(g), float(multipliers.min()), N.shape[1]
 
 
-def test_solution_satisfies_kkt_and_constraints() -> None:
+@SOLVERS
+def test_solution_satisfies_kkt_and_constraints(solver) -> None:
     """A far target (velocity bounds active) with the wrist against a box (collision rows active)."""
     q0 = np.array([0.35, 1.0, 2.3, 2.1, -1.3, 0.4])
-    config, frame, ik = make_solver(q0, CollisionAvoidance(ROBOT, [BOX]))
+    config, frame, ik = make_solver(q0, CollisionAvoidance(ROBOT, [BOX]), solver=solver)
     frame.set_target(ee_pose(q0).translation + [0.2, 0.1, -0.1], np.eye(3))
     checked_active = 0
     for _ in range(30):
@@ -174,8 +180,8 @@ def test_planar_arm_converges_to_the_closed_form_branch(target, elbow) -> None:
 # ------------------------------------------------------------------------------------- chatter
 
 
-def run(q0, target_of, steps, lm_damping=1.0):
-    config, frame, ik = make_solver(q0, lm_damping=lm_damping)
+def run(q0, target_of, steps, lm_damping=1.0, solver=DifferentialIK):
+    config, frame, ik = make_solver(q0, lm_damping=lm_damping, solver=solver)
     velocities = np.empty((steps, 6))
     for k in range(steps):
         frame.set_target(*target_of(k * DT))
@@ -186,12 +192,13 @@ def run(q0, target_of, steps, lm_damping=1.0):
     return config, frame, velocities
 
 
-def test_unreachable_target_comes_to_rest_without_chatter() -> None:
+@SOLVERS
+def test_unreachable_target_comes_to_rest_without_chatter(solver) -> None:
     """0.6 m out of reach: < 1 % reversal steps after 1 s, at rest, at a stationary point of the
     task objective (its finite-difference gradient vanishes and a local optimiser cannot improve it)."""
     start = ee_pose(HOME)
     target = start.translation + [0.6, 0.0, 0.0]
-    config, frame, velocities = run(HOME, lambda t: (target, start.rotation), 3000)
+    config, frame, velocities = run(HOME, lambda t: (target, start.rotation), 3000, solver=solver)
     assert reversal_ratio(velocities, 1000) < 0.01
     assert np.max(np.abs(velocities[-200:])) < 1e-4
 
@@ -217,7 +224,8 @@ def test_unreachable_target_chatters_without_lm_damping() -> None:
     assert reversal_ratio(velocities, 1000) > 0.5
 
 
-def test_stretched_arm_pushed_beyond_reach_does_not_chatter() -> None:
+@SOLVERS
+def test_stretched_arm_pushed_beyond_reach_does_not_chatter(solver) -> None:
     """Start stretched (elbow q3 = 0, σ_min(J) = 0) with a target 10 cm further along the arm,
     wobbling sideways."""
     q0 = np.array([0.0, 1.2, 0.0, 2.2, -1.57, 0.0])
@@ -226,12 +234,16 @@ def test_stretched_arm_pushed_beyond_reach_does_not_chatter() -> None:
     along = pose.translation - config.data.oMi[2].translation
     along /= np.linalg.norm(along)
     _, _, velocities = run(
-        q0, lambda t: (pose.translation + 0.1 * along + [0, 0.02 * np.sin(t), 0], pose.rotation), 3000
+        q0,
+        lambda t: (pose.translation + 0.1 * along + [0, 0.02 * np.sin(t), 0], pose.rotation),
+        3000,
+        solver=solver,
     )
     assert reversal_ratio(velocities, 1000) < 0.01
 
 
-def test_aligned_wrist_does_not_chatter() -> None:
+@SOLVERS
+def test_aligned_wrist_does_not_chatter(solver) -> None:
     """Start with the wrist aligned (q5 = 0, joints 4 and 6 coaxial) and ask for rotations about
     the lost axis and around it."""
     q0 = np.array([0.0, 1.2, 1.8, 2.2, 0.0, 0.0])
@@ -240,6 +252,7 @@ def test_aligned_wrist_does_not_chatter() -> None:
         q0,
         lambda t: (pose.translation, pose.rotation @ pin.exp3(np.array([0.3 * np.sin(2 * t), 0, 0]))),
         3000,
+        solver=solver,
     )
     assert reversal_ratio(velocities, 1000) < 0.01
     assert np.all(np.abs(velocities) <= ROBOT.limits.velocity + 1e-9)
@@ -248,7 +261,7 @@ def test_aligned_wrist_does_not_chatter() -> None:
 # ---------------------------------------------------------------------------- fallbacks and bad input
 
 
-@pytest.mark.parametrize("qp_solver", [None, "daqp", "proxqp"])
+@pytest.mark.parametrize("qp_solver", [None, "daqp", "proxqp", "native"])
 def test_infeasible_collision_row_stops_the_arm_and_recovers(qp_solver) -> None:
     """Wrist deep inside a box with velocity limits too small to leave at the damper's rate: no
     velocity satisfies the rows, so v = 0 and INFEASIBLE (proxqp at its tight infeasibility
@@ -258,7 +271,11 @@ def test_infeasible_collision_row_stops_the_arm_and_recovers(qp_solver) -> None:
     frame = FrameTask(EE, 1.0, 1.0)
     frame.set_target_from_configuration(config)
     limits = [VelocityLimit(ROBOT.limits, scale=1e-3)]
-    ik = DifferentialIK(config, [frame], limits, CollisionAvoidance(ROBOT, [deep]), qp_solver=qp_solver)
+    avoidance = CollisionAvoidance(ROBOT, [deep])
+    if qp_solver == "native":
+        ik = NativeIK(config, [frame], limits, avoidance)
+    else:
+        ik = DifferentialIK(config, [frame], limits, avoidance, qp_solver=qp_solver)
     ik.reset(np.full(6, 0.1))
     result = ik.solve(config, DT)
     assert result.status in (IKStatus.INFEASIBLE, IKStatus.SOLVER_FAILED)
@@ -298,11 +315,12 @@ def test_non_finite_task_gives_zero_velocity_then_recovers() -> None:
     assert ik.solve(config, DT).ok
 
 
-def test_bad_target_leaves_the_solver_unharmed() -> None:
+@SOLVERS
+def test_bad_target_leaves_the_solver_unharmed(solver) -> None:
     """A rejected NaN/inf target or bad rotation changes nothing: the next steps equal those of a
     solver that never saw it."""
-    config_a, frame_a, ik_a = make_solver(accel=True)
-    config_b, frame_b, ik_b = make_solver(accel=True)
+    config_a, frame_a, ik_a = make_solver(accel=True, solver=solver)
+    config_b, frame_b, ik_b = make_solver(accel=True, solver=solver)
     target = ee_pose(HOME).translation + [0.05, 0.02, -0.03]
     for _ in range(20):
         frame_a.set_target(target, np.eye(3))
@@ -322,17 +340,18 @@ def test_bad_target_leaves_the_solver_unharmed() -> None:
         config_b.integrate_inplace(b.v, DT)
 
 
-def test_construction_errors_are_clear() -> None:
+@SOLVERS
+def test_construction_errors_are_clear(solver) -> None:
     config = Configuration(ROBOT, HOME)
     with pytest.raises(ValueError, match="unknown frame 'flange'"):
-        DifferentialIK(config, [FrameTask("flange", 1.0, 1.0)])
+        solver(config, [FrameTask("flange", 1.0, 1.0)])
     with pytest.raises(ValueError, match="at least one task"):
-        DifferentialIK(config, [])
+        solver(config, [])
     with pytest.raises(ValueError, match="eps_abs"):
-        DifferentialIK(config, [DampingTask(1.0)], eps_abs=1e-3)
+        solver(config, [DampingTask(1.0)], eps_abs=1e-3)
     with pytest.raises(ValueError, match="PostureTask.cost"):
-        DifferentialIK(config, [PostureTask([1.0, 2.0])])
-    _, _, ik = make_solver()
+        solver(config, [PostureTask([1.0, 2.0])])
+    _, _, ik = make_solver(solver=solver)
     with pytest.raises(ValueError, match="velocity"):
         ik.reset(np.full(6, np.nan))
     planar = Configuration(planar_robot(), np.zeros(2))
@@ -340,10 +359,11 @@ def test_construction_errors_are_clear() -> None:
         ik.solve(planar, DT)
 
 
-def test_missing_target_raises_and_then_works() -> None:
+@SOLVERS
+def test_missing_target_raises_and_then_works(solver) -> None:
     config = Configuration(ROBOT, HOME)
     frame = FrameTask(EE, 1.0, 1.0)
-    ik = DifferentialIK(config, [frame], [VelocityLimit(ROBOT.limits)])
+    ik = solver(config, [frame], [VelocityLimit(ROBOT.limits)])
     with pytest.raises(ValueError, match="no target"):
         ik.solve(config, DT)
     frame.set_target_from_configuration(config)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import coal
 import numpy as np
 import pinocchio as pin
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -26,6 +27,7 @@ from tasks import (
     VelocityLimit,
 )
 from wbc.ik import DifferentialIK
+from wbc.native_ik import NativeIK
 
 ROBOT = load_robot("a2085")
 MODEL = ROBOT.model
@@ -101,16 +103,17 @@ segments = st.lists(
 )
 
 
+@pytest.mark.parametrize("solver", [DifferentialIK, NativeIK], ids=["python", "native"])
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(stream=segments, acceleration=st.booleans())
-def test_random_target_streams_respect_every_limit(stream, acceleration) -> None:
+def test_random_target_streams_respect_every_limit(solver, stream, acceleration) -> None:
     config = Configuration(ROBOT, HOME)
     frame = FrameTask("end_effector", 1.0, 1.0)
     frame.set_target_from_configuration(config)
     limits = [VelocityLimit(LIMITS), ConfigurationLimit(LIMITS)]
     if acceleration:
         limits.append(AccelerationLimit(LIMITS))
-    ik = DifferentialIK(
+    ik = solver(
         config,
         [frame, PostureTask(1e-3, target=HOME), DampingTask(1e-6)],
         limits,

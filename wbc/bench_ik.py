@@ -43,6 +43,7 @@ from robots.model import load_robot
 from robots.obstacles import Obstacle
 from tasks import CollisionAvoidance, ConfigurationLimit, DampingTask, FrameTask, PostureTask, VelocityLimit
 from wbc.ik import DifferentialIK
+from wbc.native_ik import NativeIK
 
 DT = 1e-3
 EE = "end_effector"
@@ -55,7 +56,7 @@ REVERSAL_THRESHOLD = 1e-3  # rad/s
 #: the 10 mm safety distance pushes the bottom of the circle up by ~6 mm.
 BOX = Obstacle("box", "box", pos=np.array([0.5, -0.1, -0.04]), size=np.array([0.3, 0.4, 0.1]))
 SCENARIOS = ("circle", "circle_collision", "unreachable")
-LIBRARIES = ("wbc", "placo", "pink", "mink")
+LIBRARIES = ("wbc", "wbc_python", "placo", "pink", "mink")
 
 ROBOT = load_robot("a2085")
 EE_ID = ROBOT.frame_id(EE)
@@ -107,12 +108,15 @@ class Targets:
 # Each runner builds its solver once and returns step(k) -> q after step k (timed by the caller).
 
 
-def wbc_runner(targets: Targets, collision: bool) -> tuple[Callable[[int], np.ndarray], dict]:
+def wbc_runner(
+    targets: Targets, collision: bool, solver: type[NativeIK] | type[DifferentialIK] = NativeIK
+) -> tuple[Callable[[int], np.ndarray], dict]:
+    """Ours: the compiled kernel (``wbc``) or, with ``solver=DifferentialIK``, the Python path."""
     config = Configuration(ROBOT, HOME)
     frame = FrameTask(EE, 1.0, 1.0, lm_damping=LM_DAMPING)
     frame.set_target_from_configuration(config)
     avoidance = CollisionAvoidance(ROBOT, [BOX]) if collision else None
-    ik = DifferentialIK(
+    ik = solver(
         config, [frame, PostureTask(POSTURE_COST, target=HOME), DampingTask(1e-6)],
         [VelocityLimit(ROBOT.limits), ConfigurationLimit(ROBOT.limits)], avoidance,
         regularization=REGULARIZATION,
@@ -239,7 +243,17 @@ def mink_runner(targets: Targets, collision: bool) -> tuple[Callable[[int], np.n
     return step, state
 
 
-RUNNERS = {"wbc": wbc_runner, "placo": placo_runner, "pink": pink_runner, "mink": mink_runner}
+def wbc_python_runner(targets: Targets, collision: bool) -> tuple[Callable[[int], np.ndarray], dict]:
+    return wbc_runner(targets, collision, DifferentialIK)
+
+
+RUNNERS = {
+    "wbc": wbc_runner,
+    "wbc_python": wbc_python_runner,
+    "placo": placo_runner,
+    "pink": pink_runner,
+    "mink": mink_runner,
+}
 
 
 # ------------------------------------------------------------------------------------------ measuring
@@ -263,7 +277,7 @@ def run(library: str, scenario: str, steps: int) -> Row:
     qs = np.empty((steps, 6))
     clock = time.perf_counter_ns
     for k in tqdm(
-        range(steps), desc=f"{library:5s} {scenario}", file=sys.stderr, leave=False, mininterval=0.5
+        range(steps), desc=f"{library:10s} {scenario}", file=sys.stderr, leave=False, mininterval=0.5
     ):
         start = clock()
         q = step(k)
@@ -401,7 +415,7 @@ def breakdown(steps: int) -> dict[str, float]:
 
 def print_table(rows: list[Row]) -> None:
     header = (
-        f"{'library':7s} {'scenario':17s} {'median µs':>9s} {'p99 µs':>8s} {'pos RMS mm':>10s} "
+        f"{'library':10s} {'scenario':17s} {'median µs':>9s} {'p99 µs':>8s} {'pos RMS mm':>10s} "
         f"{'pos max mm':>10s} {'ori RMS °':>9s} {'ori max °':>9s} {'reversal':>8s} {'viol.':>5s} "
         f"{'fail':>5s} {'clear. mm':>9s}"
     )
@@ -410,7 +424,7 @@ def print_table(rows: list[Row]) -> None:
     for r in rows:
         clearance = f"{r.min_clearance_mm:9.2f}" if r.min_clearance_mm is not None else f"{'':9s}"
         print(
-            f"{r.library:7s} {r.scenario:17s} {r.median_us:9.1f} {r.p99_us:8.1f} {r.position_rms_mm:10.4f} "
+            f"{r.library:10s} {r.scenario:17s} {r.median_us:9.1f} {r.p99_us:8.1f} {r.position_rms_mm:10.4f} "
             f"{r.position_max_mm:10.4f} {r.orientation_rms_deg:9.5f} {r.orientation_max_deg:9.5f} "
             f"{r.reversal_ratio:8.4f} {r.limit_violations:5d} {r.failed_steps:5d} {clearance}"
         )

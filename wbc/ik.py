@@ -160,26 +160,12 @@ class DifferentialIK:
         regularization: float = 1e-12,
         eps_abs: float = 1e-8,
     ) -> None:
-        if not tasks:
-            raise ValueError("DifferentialIK needs at least one task")
-        if not (math.isfinite(regularization) and regularization >= 0):
-            raise ValueError(f"regularization must be finite and non-negative, got {regularization}")
-        if not (math.isfinite(eps_abs) and 0 < eps_abs <= 1e-8):
-            raise ValueError(f"eps_abs must be in (0, 1e-8], got {eps_abs}")
         if qp_solver is not None and qp_solver not in qpsolvers.available_solvers:
             raise ValueError(
                 f"unknown qp_solver {qp_solver!r}; installed: {', '.join(qpsolvers.available_solvers)}"
             )
         model = configuration.model
-        for task in tasks:
-            task.bind(model)
-        for limit in limits:
-            bounds = np.asarray(limit.velocity_bounds(configuration, 1.0, np.zeros(model.nv)))
-            if bounds.shape != (2, model.nv):
-                name = type(limit).__name__
-                raise ValueError(
-                    f"{name}.velocity_bounds must give shape (2, {model.nv}), got {bounds.shape}"
-                )
+        check_problem(configuration, tasks, limits, regularization, eps_abs)
         self.model = model
         self.tasks = tuple(tasks)
         self.limits = tuple(limits)
@@ -263,7 +249,7 @@ class DifferentialIK:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The QP of the next step without solving it, as fresh arrays ``(H, g, box, G, h)``:
         minimise ½vᵀHv + gᵀv s.t. box[0] ≤ v ≤ box[1], G v ≤ h (only the rows in use)."""
-        _check_dt(dt)
+        check_dt(dt)
         if not self._build_objective(configuration, dt):
             raise ValueError("the task objective is not finite")
         self._intersect_boxes(configuration, dt, self.limits)
@@ -273,7 +259,7 @@ class DifferentialIK:
     def solve(self, configuration: Configuration, dt: float) -> IKResult:
         """The joint velocity for the next ``dt`` seconds from ``configuration`` (whose kinematics
         must be up to date, as after ``Configuration.update``)."""
-        _check_dt(dt)
+        check_dt(dt)
         if configuration.model is not self.model:
             raise ValueError("configuration belongs to a different model than this solver")
         if not self._build_objective(configuration, dt):
@@ -468,11 +454,36 @@ class DifferentialIK:
         return float(self.collision.distances.min()) if rows else math.inf
 
 
+def check_problem(
+    configuration: Configuration,
+    tasks: Sequence[Task],
+    limits: Sequence[BoxLimit],
+    regularization: float,
+    eps_abs: float,
+) -> None:
+    """Validate a solver's problem and bind its tasks to the model; ValueError naming what is wrong."""
+    if not tasks:
+        raise ValueError("the IK needs at least one task")
+    if not (math.isfinite(regularization) and regularization >= 0):
+        raise ValueError(f"regularization must be finite and non-negative, got {regularization}")
+    if not (math.isfinite(eps_abs) and 0 < eps_abs <= 1e-8):
+        raise ValueError(f"eps_abs must be in (0, 1e-8], got {eps_abs}")
+    model = configuration.model
+    for task in tasks:
+        task.bind(model)
+    for limit in limits:
+        bounds = np.asarray(limit.velocity_bounds(configuration, 1.0, np.zeros(model.nv)))
+        if bounds.shape != (2, model.nv):
+            name = type(limit).__name__
+            raise ValueError(f"{name}.velocity_bounds must give shape (2, {model.nv}), got {bounds.shape}")
+
+
 _SOLVED = proxqp.QPSolverOutput.PROXQP_SOLVED
 _RETRY = (IKStatus.INFEASIBLE, IKStatus.SOLVER_FAILED)
 
 
-def _check_dt(dt: float) -> None:
+def check_dt(dt: float) -> None:
+    """ValueError unless ``dt`` is a positive finite number of seconds."""
     try:
         valid = 0.0 < dt < math.inf  # False for NaN
     except TypeError:
