@@ -35,7 +35,7 @@ import hmac
 import math
 import struct
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag, StrEnum
 from typing import Any
@@ -209,6 +209,7 @@ class PacketCodec:
         self._flags_offset = HEADER.size + 8 * self._n_floats
         self._crc_offset = self._flags_offset + FLAGS.size
         self._tag_offset = self._crc_offset + CRC.size
+        # (name, slice of the float payload, shape) per array; the body is header + floats + flags.
         self._slices: list[tuple[str, slice, tuple[int, ...]]] = []
         start = 0
         for name, shape in self._layout.arrays:
@@ -216,10 +217,10 @@ class PacketCodec:
             self._slices.append((name, slice(start, stop), shape))
             start = stop
         self._rotation_slice = next((s for name, s, _ in self._slices if name == self._layout.rotation), None)
+        self._floats = struct.Struct(f"<{self._n_floats}d")
+        self._body = struct.Struct(HEADER.format + f"{self._n_floats}d" + FLAGS.format.lstrip("<"))
         self._tx = bytearray(self.size)
         self._tx_view = memoryview(self._tx)
-        self._tx_floats = np.frombuffer(self._tx, dtype="<f8", count=self._n_floats, offset=HEADER.size)
-        self._tx_slots = [(name, self._tx_floats[s].reshape(shape)) for name, s, shape in self._slices]
 
     def new_message(self) -> Any:
         """A fresh message of this codec's kind (MasterSample or SlaveFeedback)."""
@@ -241,20 +242,23 @@ class PacketCodec:
         flags = getattr(msg, self._layout.flags)
         if not (isinstance(flags, int) and 0 <= flags < SEQUENCE_MODULUS):
             raise ValueError(f"{self._layout.flags}: must be an int in [0, 2^32), got {flags!r}")
-        for name, slot in self._tx_slots:
+        floats: list[float] = []
+        for name, _, shape in self._slices:
             value = getattr(msg, name)
-            if np.shape(value) != slot.shape:
-                raise ValueError(f"{name}: expected shape {slot.shape}, got {np.shape(value)}")
-            np.copyto(slot, value)
-        reason = self._payload_reason(self._tx_floats)
+            if not (isinstance(value, np.ndarray) and value.shape == shape):
+                if np.shape(value) != shape:
+                    raise ValueError(f"{name}: expected shape {shape}, got {np.shape(value)}")
+                value = np.asarray(value, dtype=float)
+            floats += value.ravel().tolist()
+        reason = self._payload_reason(floats)
         if reason is RejectReason.NONFINITE:
-            bad = next(name for name, slot in self._tx_slots if not np.isfinite(slot).all())
+            bad = next(name for name, s, _ in self._slices if not all(map(math.isfinite, floats[s])))
             raise ValueError(f"{bad}: contains NaN or inf")
         if reason is RejectReason.ROTATION:
             name = self._layout.rotation
             raise ValueError(f"{name}: not a proper rotation matrix (tolerance {self.rotation_tol})")
-        HEADER.pack_into(self._tx, 0, MAGIC, PROTOCOL_VERSION, self.kind, seq, t_send, t_echo, t_hold)
-        FLAGS.pack_into(self._tx, self._flags_offset, flags)
+        header = (MAGIC, PROTOCOL_VERSION, self.kind, seq, t_send, t_echo, t_hold)
+        self._body.pack_into(self._tx, 0, *header, *floats, flags)
         CRC.pack_into(self._tx, self._crc_offset, zlib.crc32(self._tx_view[: self._crc_offset]))
         if self.key is not None:
             tag = hmac.digest(self.key, self._tx_view[: self._tag_offset], "sha256")
@@ -294,7 +298,7 @@ class PacketCodec:
                 raise PacketError(RejectReason.AUTH, "tag mismatch")
         if not (math.isfinite(t_send) and math.isfinite(t_echo) and math.isfinite(t_hold)):
             raise PacketError(RejectReason.NONFINITE, "timestamp")
-        floats = np.frombuffer(view, dtype="<f8", count=self._n_floats, offset=HEADER.size)
+        floats = self._floats.unpack_from(view, HEADER.size)
         reason = self._payload_reason(floats)
         if reason is not None:
             raise PacketError(reason)
@@ -309,16 +313,19 @@ class PacketCodec:
         )
         out.t = t_send
         for name, s, shape in self._slices:
-            np.copyto(getattr(out, name), floats[s].reshape(shape))
+            if len(shape) == 1:
+                getattr(out, name)[:] = floats[s]
+            else:
+                getattr(out, name).flat = floats[s]
         (flags,) = FLAGS.unpack_from(view, self._flags_offset)
         setattr(out, self._layout.flags, flags)
         return header, out
 
-    def _payload_reason(self, floats: np.ndarray) -> RejectReason | None:
+    def _payload_reason(self, floats: Sequence[float]) -> RejectReason | None:
         """NONFINITE unless every float is finite; ROTATION unless the 3×3 block is proper orthonormal."""
-        if not np.isfinite(floats).all():
+        if not all(map(math.isfinite, floats)):
             return RejectReason.NONFINITE
         if self._rotation_slice is not None:
-            if rotation_defect(floats[self._rotation_slice].tolist()) > self.rotation_tol:
+            if rotation_defect(floats[self._rotation_slice]) > self.rotation_tol:
                 return RejectReason.ROTATION
         return None
