@@ -104,6 +104,8 @@ class ImpairedLink:
         self._queue: list[tuple[float, int, bytes]] = []
         self._pushed = 0
         self._last_due = -math.inf
+        #: No delay, jitter or loss: every message goes out as it is sent (no copy, queue or draws).
+        self._passthrough = config.delay_ms == 0.0 and config.jitter_ms == 0.0 and config.loss == 0.0
 
     @property
     def counters(self) -> Any:
@@ -117,6 +119,12 @@ class ImpairedLink:
 
     def send(self, msg: Any) -> bool:
         """Encode ``msg`` now; drop it or schedule it. True: the network took it (even if it loses it)."""
+        if self._passthrough:
+            data = self.link.encode(msg)
+            self.impairment.offered += 1
+            self.link.send_bytes(data)
+            self.impairment.released += 1
+            return True
         now = self.link.clock()
         data = bytes(self.link.encode(msg))
         self.impairment.offered += 1
@@ -146,7 +154,8 @@ class ImpairedLink:
 
     def poll(self) -> Any | None:
         """Release what is due, then poll the wrapped link."""
-        self.pump(self.link.clock())
+        if self._queue:
+            self.pump(self.link.clock())
         return self.link.poll()
 
     def close(self) -> None:
