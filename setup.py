@@ -6,14 +6,18 @@ Makefile runs ``pip install --no-build-isolation``) so that the kernel links the
 loads; its run path points at them both relative to an installed package and absolutely.
 """
 
+from importlib.util import find_spec
 from pathlib import Path
 
-import pinocchio
 from pybind11.setup_helpers import Pybind11Extension, build_ext
 from setuptools import setup
 
+# Found, not imported (its Python module may not load before the whole venv is installed):
 # pinocchio/__init__.py lives in <prefix>/lib/python3.X/site-packages/pinocchio/.
-PREFIX = Path(pinocchio.__file__).resolve().parents[4]
+spec = find_spec("pinocchio")
+if spec is None or spec.origin is None:
+    raise RuntimeError("the Pinocchio wheel is needed to build the IK kernel: pip install pin==3.8.0")
+PREFIX = Path(spec.origin).resolve().parents[4]
 if not (PREFIX / "include" / "pinocchio").is_dir() or not (PREFIX / "include" / "eigen3").is_dir():
     raise RuntimeError(f"Pinocchio and Eigen headers not found under {PREFIX}: pip install pin cmeel-eigen")
 
