@@ -106,3 +106,28 @@ def test_watchdog_hold_needs_a_fresh_clutch_press(robot):
     controller.step(_sample(0.063, buttons=0), state, 0.063)  # released
     out = controller.step(_sample(0.064), state, 0.064)  # pressed again
     assert out.engaged
+
+
+def test_both_ik_backends_drive_the_controller_alike(robot):
+    """The compiled kernel and the Python path, each inside the whole cycle (with self-collision), give
+    the same IK references and torques over a second of a moving master."""
+    runs = []
+    for backend in ("native", "python"):
+        controller = TeleopController(robot, ControllerSettings(ik_backend=backend))
+        state = _state(a2085.HOME)
+        controller.reset(state)
+        references, torques = [], []
+        for k in range(1000):
+            out = controller.step(_sample(k * DT, x=0.02 * np.sin(3 * k * DT)), state, k * DT)
+            references.append(controller.reference.q.copy())
+            torques.append(out.command.tau.copy())
+        runs.append((np.array(references), np.array(torques)))
+    (q_native, tau_native), (q_python, tau_python) = runs
+    assert np.ptp(q_native, axis=0).max() > 0.01  # it moved
+    np.testing.assert_allclose(q_native, q_python, atol=1e-9)
+    np.testing.assert_allclose(tau_native, tau_python, atol=1e-6)
+
+
+def test_unknown_ik_backend_is_a_clear_error():
+    with pytest.raises(ValueError, match="ik_backend must be native or python"):
+        ControllerSettings(ik_backend="fortran")

@@ -30,6 +30,7 @@ from robots.model import RobotModel
 from robots.obstacles import Obstacle
 from tasks import CollisionAvoidance, ConfigurationLimit, DampingTask, FrameTask, PostureTask, VelocityLimit
 from wbc.ik import DifferentialIK, IKStatus
+from wbc.native_ik import NativeIK
 from wbc.reflection import ContactEstimator
 from wbc.settings import ControllerSettings
 from wbc.smoothing import ReferenceSmoother
@@ -119,7 +120,8 @@ class TeleopController:
                 safety_distance=s.collision_safety_m,
                 influence_distance=s.collision_influence_m,
             )
-        self.ik = DifferentialIK(
+        solver = NativeIK if s.ik_backend == "native" else DifferentialIK
+        self.ik = solver(
             self.reference,
             [self.pose_task, self.posture_task, DampingTask(1e-6)],
             limits=[VelocityLimit(limits), ConfigurationLimit(limits)],

@@ -18,7 +18,9 @@ class ControllerSettings:
 
     Retargeting: ``position_scale`` (slave m per master m), ``rotation`` (Touch → robot base),
     ``orientation_mode`` ("full", "position" or "tool_axis"). IK: costs of the tool pose and of the
-    posture regularisation, Levenberg–Marquardt damping, collision safety/influence distances.
+    posture regularisation, Levenberg–Marquardt damping, collision safety/influence distances, and
+    ``ik_backend``: "native" (the compiled kernel, :class:`wbc.native_ik.NativeIK`) or "python"
+    (:class:`wbc.ik.DifferentialIK`, the same QP in numpy).
     Smoothing: factors on the module velocity/acceleration/jerk limits. Force: ``force_scale`` (master
     N per slave N; default the inverse of the position scale), passivity on/off, whether the wrench
     comes from the wrist sensor or is estimated from joint torques. ``watchdog_s``: time without a
@@ -33,6 +35,7 @@ class ControllerSettings:
     orientation_cost: float = 0.5
     posture_cost: float = 1e-3
     lm_damping: float = 1.0
+    ik_backend: str = "native"
     self_collision: bool = True
     collision_safety_m: float = 0.01
     collision_influence_m: float = 0.05
@@ -72,6 +75,8 @@ class ControllerSettings:
                 f"controller.orientation_mode must be full, position or tool_axis, got "
                 f"{self.orientation_mode!r}"
             )
+        if self.ik_backend not in ("native", "python"):
+            raise ValueError(f"controller.ik_backend must be native or python, got {self.ik_backend!r}")
         if not 0 <= self.collision_safety_m < self.collision_influence_m:
             raise ValueError("controller: need 0 ≤ collision_safety_m < collision_influence_m")
         rotation = np.asarray(self.rotation, dtype=float)
