@@ -36,6 +36,7 @@ joints' physical damping brings it to rest where it is, the equivalent of HEBI's
 from __future__ import annotations
 
 import math
+import operator
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -43,7 +44,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from robots import a2085
+from robots import a2085, mat3
 from robots.interfaces import ArmCommand, ArmState
 from robots.mujoco_model import (
     ENV_CONAFFINITY,
@@ -222,10 +223,25 @@ class MujocoWorld:
         self.tool_geoms = np.array([g for g in self.arm_geoms if m.geom_bodyid[g] == self._tool_body])
         self.obstacle_geoms = np.array([m.geom(f"obstacle/{o.name}").id for o in self.obstacles], dtype=int)
         self._distances = np.zeros(len(self.obstacles))
+        tool = {int(g) for g in self.tool_geoms}
+        #: Per obstacle, the arm geoms its clearance is measured from (the tool may touch contact obstacles).
+        self._clearance_geoms = [
+            [int(g) for g in self.arm_geoms if not (o.contact and int(g) in tool)] for o in self.obstacles
+        ]
         self._fromto = np.zeros(6)
         self._contact6 = np.zeros(6)
         self._contact_wrench = np.zeros(6)
-        self._rotation = np.zeros(3)
+        self._ctrl_low_values = self._ctrl_low.tolist()
+        self._ctrl_high_values = self._ctrl_high.tolist()
+        # Views into MuJoCo's data (its buffers never move), so a cycle reads them without indexing.
+        d = self.data
+        self._qpos = _consecutive_view(d.qpos, self._qadr)
+        self._qvel = _consecutive_view(d.qvel, self._dofadr)
+        self._ctrl = d.ctrl
+        self._actuator_force = d.actuator_force
+        self._tool_xmat = d.site_xmat[self._tool_site]
+        self._force_sensor = d.sensordata[self._force_adr : self._force_adr + 3]
+        self._torque_sensor = d.sensordata[self._torque_adr : self._torque_adr + 3]
         self._viewer = None
         if viewer and os.environ.get("DISPLAY"):
             from mujoco import viewer as mujoco_viewer  # needs a display; imported only then
@@ -253,21 +269,22 @@ class MujocoWorld:
         """Refill and return :attr:`state` (see the module docstring for timing and conventions)."""
         d, s = self.data, self.state
         s.t = d.time
-        s.q[:] = d.qpos[self._qadr]
-        s.dq[:] = d.qvel[self._dofadr]
-        s.tau[:] = d.actuator_force
+        s.q[:] = self._qpos if self._qpos is not None else d.qpos[self._qadr]
+        s.dq[:] = self._qvel if self._qvel is not None else d.qvel[self._dofadr]
+        s.tau[:] = self._actuator_force
         if self.torque_noise > 0:
             self._rng.standard_normal(out=self._noise)
             s.tau += self.torque_noise * self._noise[: self.n]
-        self._sensor_wrench(s.wrench)
+        wrench = s.wrench
+        wrench[:] = self._sensor_wrench()
         if self.wrench_noise > 0:
             self._rng.standard_normal(out=self._noise)
-            s.wrench += self.wrench_noise * self._noise
-        force, torque = s.wrench[:3], s.wrench[3:]
+            wrench += self.wrench_noise * self._noise
+        fx, fy, fz, mx, my, mz = wrench.tolist()
         fmax, mmax = self.wrench_limit
-        if not (float(np.dot(force, force)) <= fmax * fmax and float(np.dot(torque, torque)) <= mmax * mmax):
+        if not (fx * fx + fy * fy + fz * fz <= fmax * fmax and mx * mx + my * my + mz * mz <= mmax * mmax):
             self.counters.rejected_wrench += 1
-            s.wrench.fill(np.nan)
+            wrench.fill(np.nan)
         return s
 
     def write(self, command: ArmCommand) -> None:
@@ -278,13 +295,16 @@ class MujocoWorld:
             raise ValueError(
                 f"ArmCommand.tau must have shape ({self.n},), got {getattr(tau, 'shape', tau)!r}"
             )
-        ctrl = self.data.ctrl
-        if not math.isfinite(float(np.sum(tau))):
+        ctrl = self._ctrl
+        values = tau.tolist()
+        if not math.isfinite(sum(values)):
             self.counters.rejected_commands += 1
             ctrl[:] = self.data.qfrc_bias[self._dofadr]
+            values = ctrl.tolist()
         else:
             ctrl[:] = tau
-        if np.any(ctrl < self._ctrl_low) or np.any(ctrl > self._ctrl_high):
+        low, high = self._ctrl_low_values, self._ctrl_high_values
+        if any(map(operator.lt, values, low)) or any(map(operator.gt, values, high)):
             self.counters.clipped_commands += 1
             np.clip(ctrl, self._ctrl_low, self._ctrl_high, out=ctrl)
 
@@ -310,13 +330,12 @@ class MujocoWorld:
             raise ValueError(f"{name} must be {self.n} finite numbers, got {x!r}")
         return x
 
-    def _sensor_wrench(self, out: np.ndarray) -> None:
+    def _sensor_wrench(self) -> tuple[float, ...]:
         """Environment wrench on the tool from the wrist sensor: [f; m] = −R_site · [f_s; m_s]."""
-        d = self.data
-        rotation = d.site_xmat[self._tool_site].reshape(3, 3)
-        np.matmul(rotation, d.sensordata[self._force_adr : self._force_adr + 3], out=out[:3])
-        np.matmul(rotation, d.sensordata[self._torque_adr : self._torque_adr + 3], out=out[3:])
-        np.negative(out, out=out)
+        r = self._tool_xmat.tolist()
+        fx, fy, fz = mat3.matvec(r, self._force_sensor.tolist())
+        mx, my, mz = mat3.matvec(r, self._torque_sensor.tolist())
+        return (-fx, -fy, -fz, -mx, -my, -mz)
 
     @property
     def tool_position(self) -> np.ndarray:
@@ -326,25 +345,35 @@ class MujocoWorld:
     def contact_wrench(self) -> np.ndarray:
         """The true wrench [f; m] of all contacts on the tool, base frame, about the tool point, from
         ``mj_contactForce`` (a buffer refilled on every call). Contact forces act along the contact
-        frame's rows; MuJoCo's force is the one geom1 exerts on geom2, so it is negated when the tool
-        is geom1."""
+        frame's rows (f = Fᵀ·f_c, m = Fᵀ·m_c + (p_c − p_tool) × f); MuJoCo's force is the one geom1
+        exerts on geom2, so it is negated when the tool is geom1."""
         m, d = self.model, self.data
         out = self._contact_wrench
         out.fill(0.0)
-        tool = self._tool_body
+        if d.ncon == 0:
+            return out
+        geom_body, tool = m.geom_bodyid, self._tool_body
+        tx, ty, tz = self.tool_position.tolist()
+        total = [0.0] * 6
         for i in range(d.ncon):
             contact = d.contact[i]
-            b1, b2 = m.geom_bodyid[contact.geom1], m.geom_bodyid[contact.geom2]
+            b1, b2 = geom_body[contact.geom1], geom_body[contact.geom2]
             if tool not in (b1, b2):
                 continue
             mujoco.mj_contactForce(m, d, i, self._contact6)
-            frame = contact.frame.reshape(3, 3)
-            force = frame.T @ self._contact6[:3]
-            torque = frame.T @ self._contact6[3:]
+            frame = mat3.transpose(contact.frame.tolist())
+            c = self._contact6.tolist()
+            fx, fy, fz = mat3.matvec(frame, c[:3])
+            mx, my, mz = mat3.matvec(frame, c[3:])
             if b1 == tool:
-                force, torque = -force, -torque
-            out[:3] += force
-            out[3:] += torque + np.cross(contact.pos - self.tool_position, force)
+                fx, fy, fz, mx, my, mz = -fx, -fy, -fz, -mx, -my, -mz
+            px, py, pz = contact.pos.tolist()
+            rx, ry, rz = px - tx, py - ty, pz - tz
+            for k, value in enumerate(
+                (fx, fy, fz, mx + ry * fz - rz * fy, my + rz * fx - rx * fz, mz + rx * fy - ry * fx)
+            ):
+                total[k] += value
+        out[:] = total
         return out
 
     def contact_force(self) -> np.ndarray:
@@ -364,17 +393,26 @@ class MujocoWorld:
         return count
 
     def distances(self, distmax: float = 1.0) -> np.ndarray:
-        """Per obstacle, the closest approach (m, signed: < 0 is penetration) of the arm's geoms, from
-        ``mj_geomDistance`` (capped at ``distmax``). For contact obstacles the tool is left out — it may
-        touch them. Positions are those of the last physics step. A buffer refilled on every call."""
-        m, d = self.model, self.data
-        for k, (obstacle, geom) in enumerate(zip(self.obstacles, self.obstacle_geoms, strict=True)):
-            closest = distmax
-            for arm_geom in self.arm_geoms:
-                if obstacle.contact and arm_geom in self.tool_geoms:
-                    continue
-                closest = min(
-                    closest, mujoco.mj_geomDistance(m, d, int(arm_geom), int(geom), distmax, self._fromto)
-                )
-            self._distances[k] = closest
+        """Per obstacle, :meth:`distance` (a buffer refilled on every call)."""
+        for k in range(len(self.obstacles)):
+            self._distances[k] = self.distance(k, distmax)
         return self._distances
+
+    def distance(self, k: int, distmax: float = 1.0) -> float:
+        """The closest approach (m, signed: < 0 is penetration) of the arm's geoms to obstacle ``k``,
+        from ``mj_geomDistance`` (capped at ``distmax``). For contact obstacles the tool is left out —
+        it may touch them. Positions are those of the last physics step."""
+        m, d = self.model, self.data
+        geom = int(self.obstacle_geoms[k])
+        closest = distmax
+        for arm_geom in self._clearance_geoms[k]:
+            closest = min(closest, mujoco.mj_geomDistance(m, d, arm_geom, geom, distmax, self._fromto))
+        return closest
+
+
+def _consecutive_view(array: np.ndarray, addresses: np.ndarray) -> np.ndarray | None:
+    """``array[addresses]`` as a view when the addresses are consecutive, else None (index then)."""
+    start = int(addresses[0]) if len(addresses) else 0
+    if np.array_equal(addresses, np.arange(start, start + len(addresses))):
+        return array[start : start + len(addresses)]
+    return None
