@@ -25,6 +25,7 @@ import numpy as np
 
 from retarget.passivity import PassivityController
 from robots import a2085
+from robots.finite import all_finite
 from robots.interfaces import Backend, MasterDevice, MasterSample
 from robots.model import RobotModel, load_robot
 from robots.obstacles import Obstacle
@@ -45,9 +46,16 @@ from wbc.settings import ControllerSettings
 
 #: Clearances (arm to keep-out obstacles, arm to itself) are metrics, not control: sampled every this
 #: many cycles (100 Hz at 1 kHz), which at the arm's tool speeds (< 0.5 m/s) misses < 5 mm of approach.
+#: The two are taken half a period apart, so their costs never fall into the same cycle.
 CLEARANCE_EVERY = 10
 #: The master stops rendering a force that has not been refreshed for this long (s).
 FORCE_TIMEOUT_S = 0.02
+# The status bits as plain ints: combining IntFlag members costs microseconds per cycle.
+_ENGAGED, _WATCHDOG_TRIPPED, _FORCE_FEEDBACK = (
+    int(Status.ENGAGED),
+    int(Status.WATCHDOG_TRIPPED),
+    int(Status.FORCE_FEEDBACK),
+)
 
 
 class MasterStation:
@@ -69,6 +77,7 @@ class MasterStation:
         self.passivity = PassivityController(dt, enabled=passivity)
         self.command = np.zeros(3)
         self.rendered = np.zeros(3)
+        self._at_rest = np.zeros(3)  # the device velocity while no sample has been read
         self.sample: MasterSample | None = None
         self.send_errors = 0
         self._force_time = -math.inf
@@ -88,7 +97,7 @@ class MasterStation:
             self._force_time = now
         elif now - self._force_time > FORCE_TIMEOUT_S:
             self.command[:] = 0.0
-        velocity = self.sample.velocity if self.sample is not None else np.zeros(3)
+        velocity = self.sample.velocity if self.sample is not None else self._at_rest
         self.rendered[:] = self.passivity.update(self.command, velocity)
         self.device.write_force(self.rendered)
 
@@ -120,13 +129,13 @@ class SlaveStation:
         self.backend.write(out.command)
         fb = self.feedback
         fb.force[:] = out.master_force
-        if np.all(np.isfinite(self.state.q)):
+        if all_finite(self.state.q):
             fb.q[:] = self.state.q
         fb.ee_position[:] = out.tool_position
         fb.status = (
-            (Status.ENGAGED if out.engaged else 0)
-            | (Status.WATCHDOG_TRIPPED if self.controller.mode is Mode.HOLD else 0)
-            | (Status.FORCE_FEEDBACK if self.controller.force.enabled else 0)
+            (_ENGAGED if out.engaged else 0)
+            | (_WATCHDOG_TRIPPED if self.controller.mode is Mode.HOLD else 0)
+            | (_FORCE_FEEDBACK if self.controller.force.enabled else 0)
         )
         try:
             self.link.send(fb)
@@ -235,7 +244,7 @@ def run_sim(
     n_cycles = int(round(scenario.duration / dt))
     recorder = Recorder(n_cycles)
     clearance = SelfClearance(robot)
-    keep_out = np.array([not o.contact for o in scenario.obstacles], dtype=bool)
+    keep_out = [i for i, o in enumerate(scenario.obstacles) if not o.contact]
     obstacle_distance = np.full(1, np.nan)
     _bind_signals(recorder, slave, master, world, clearance, obstacle_distance, sim_time)
 
@@ -248,10 +257,11 @@ def run_sim(
             now = clock() if not fast else sim_time[0]
             master.tick(now)
             slave.tick(now)
-            if k % CLEARANCE_EVERY == 0:
+            phase = k % CLEARANCE_EVERY
+            if phase == 0:
                 clearance.update(world.state.q)
-                if keep_out.any():
-                    obstacle_distance[0] = world.distances()[keep_out].min()
+            elif phase == CLEARANCE_EVERY // 2 and keep_out:
+                obstacle_distance[0] = min(world.distance(i) for i in keep_out)
             world.contact_wrench()
             recorder.record()
             if bar is not None and k % 100 == 99:
