@@ -195,23 +195,18 @@ class TorqueController:
         """g(q), the torque that holds the arm still at q (a fresh array; not for the 1 kHz loop)."""
         return pin.computeGeneralizedGravity(self._model, self._data, np.asarray(q, dtype=float)).copy()
 
-    def _feedforward(
-        self, q: np.ndarray, v: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray
-    ) -> list[float]:
-        """rnea(q, v, q̈_ref) + B q̇_ref with the terms as switched (v: the velocity Coriolis uses)."""
+    def _model_terms(self, q: np.ndarray, v: np.ndarray, ddq_ref: np.ndarray) -> list[float]:
+        """rnea(q, v, q̈_ref) with the model terms as switched (v: the velocity Coriolis uses)."""
         c = self.config
+        if not (c.gravity or c.coriolis or c.acceleration):
+            return [0.0] * self.n
         v = v if c.coriolis else self._zeros
         a = ddq_ref if c.acceleration else self._zeros
-        if c.gravity or c.coriolis or c.acceleration:
-            model_terms = self._rnea(q, v, a, c.gravity).tolist()
-        else:
-            model_terms = [0.0] * self.n
-        if not c.friction:
-            return model_terms
-        return [
-            t + b * d
-            for t, b, d in zip(model_terms, c.viscous_friction.tolist(), dq_ref.tolist(), strict=True)
-        ]
+        return self._rnea(q, v, a, c.gravity).tolist()
+
+    def _friction(self) -> list[float]:
+        """B, or zeros with the friction term switched off."""
+        return self.config.viscous_friction.tolist() if self.config.friction else [0.0] * self.n
 
     def feedforward_effort(self, q: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray) -> np.ndarray:
         """The effort to send beside HEBI's position/velocity set-points (the module closes the PID):
@@ -233,7 +228,10 @@ class TorqueController:
         if not (_finite(dq_ref) and _finite(ddq_ref)):
             self.counters.bad_reference += 1
             dq_ref = ddq_ref = self._zeros
-        self._saturate(self._feedforward(q, dq_ref, dq_ref, ddq_ref))
+        model_terms = self._model_terms(q, dq_ref, ddq_ref)
+        self._saturate(
+            [t + b * d for t, b, d in zip(model_terms, self._friction(), dq_ref.tolist(), strict=True)]
+        )
         return self._tau_view
 
     # ------------------------------------------------------------------ the control law
@@ -287,19 +285,21 @@ class TorqueController:
 
         c = self.config
         n, dt = self.n, self.dt
-        feedforward = self._feedforward(q, dq, dq_ref, ddq_ref)
+        model_terms, friction = self._model_terms(q, dq, ddq_ref), self._friction()
         kp, kd, limits, bounds = c.kp.tolist(), c.kd.tolist(), self._limit_values, self._integral_bound_values
         ki = c.ki.tolist() if c.integral else [0.0] * n
-        dq_ref_d = dq_ref.tolist() if c.derivative_on_reference else [0.0] * n  # ė = q̇_ref − q̇, or −q̇
+        dq_ref = dq_ref.tolist()
+        dq_ref_d = dq_ref if c.derivative_on_reference else [0.0] * n  # ė = q̇_ref − q̇, or −q̇
         zone = math.inf if c.integral_zone is None else c.integral_zone
         integral = self._integral
         tau = [0.0] * n
         saturated = [False] * n
-        for i, (qi, dqi, qri, dqri, x) in enumerate(
-            zip(q.tolist(), dq.tolist(), q_ref.tolist(), dq_ref_d, integral, strict=True)
+        for i, (qi, dqi, qri, x) in enumerate(
+            zip(q.tolist(), dq.tolist(), q_ref.tolist(), integral, strict=True)
         ):
             e = qri - qi
-            u = kp[i] * e + kd[i] * (dqri - dqi) + feedforward[i] + ki[i] * x
+            feedforward = model_terms[i] + friction[i] * dq_ref[i]
+            u = kp[i] * e + kd[i] * (dq_ref_d[i] - dqi) + feedforward + ki[i] * x
             limit = limits[i]
             tau[i] = t = limit if u > limit else (-limit if u < -limit else u)
             # Anti-windup (module docstring): integrate unless e pushes a saturated output further out,
