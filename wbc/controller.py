@@ -20,6 +20,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 
 from retarget import FrameAlignment, OrientationMode, Pose, PoseRetargeter
 from retarget.haptics import ForceRenderer
@@ -105,7 +106,7 @@ class TeleopController:
         )
         self.retargeter = PoseRetargeter(self.alignment)
         self.reference = Configuration(robot)
-        self.measured = Configuration(robot)
+        self._measured = robot.model.createData()  # forward kinematics of the measured q, tool frame only
         self._tool = robot.frame_id(robot.tool_frame)
         self.pose_task = FrameTask(
             robot.tool_frame, s.position_cost, s.orientation_cost, lm_damping=s.lm_damping
@@ -148,7 +149,6 @@ class TeleopController:
     def reset(self, state: ArmState) -> None:
         """Seed every stage from the measured state: the first reference is where the arm is."""
         self.reference.update(state.q)
-        self.measured.update(state.q)
         self.posture_task.set_target(state.q)
         self.ik.reset()
         self.smoother.reset(state.q)
@@ -223,8 +223,7 @@ class TeleopController:
         t_reflect = clock()
 
         if q_finite:
-            self.measured.update(state.q)
-            placement = self.measured.get_transform(self._tool)
+            placement = self._measured_tool(state.q)
             out.tool_position[:] = placement.translation
             out.tool_rotation[:] = placement.rotation
         out.flags[:] = (
@@ -244,6 +243,12 @@ class TeleopController:
         )
         out.compute_us[0] = (end - start) * 1e-3
         return out
+
+    def _measured_tool(self, q: np.ndarray) -> pin.SE3:
+        """FK(q) of the tool frame alone: joint placements and that one frame, no Jacobians."""
+        model = self.robot.model
+        pin.forwardKinematics(model, self._measured, q)
+        return pin.updateFramePlacement(model, self._measured, self._tool)
 
     def _supervise(self, sample: MasterSample | None, now: float) -> MasterSample | None:
         """Watchdog and re-engagement latch: the sample the retargeter may see this cycle."""
