@@ -23,6 +23,8 @@ class SelfClearance:
         self.value = np.full(1, np.inf)
 
     def update(self, q: np.ndarray) -> float:
-        pin.computeDistances(self.model, self.data, self.geometry_model, self.geometry_data, q)
-        self.value[0] = min(result.min_distance for result in self.geometry_data.distanceResults)
+        # computeDistances returns the index of the closest pair (the pair count when there is none).
+        closest = pin.computeDistances(self.model, self.data, self.geometry_model, self.geometry_data, q)
+        results = self.geometry_data.distanceResults
+        self.value[0] = results[closest].min_distance if closest < len(results) else np.inf
         return float(self.value[0])
