@@ -138,7 +138,7 @@ class PoseRetargeter:
         engagement's C = R_m0ᵀ · R_rmᵀ, and the tool axis it moves z_s0 to as R_rm · R_m · (C · z_s0),
         so each cycle costs two products."""
         self._master_p0 = tuple(sample.position.tolist())
-        self._slave_p0 = tuple(slave_pose.position.tolist())
+        self._slave_p0 = tuple(np.asarray(slave_pose.position, dtype=float).tolist())
         self._slave_R0[:] = slave_pose.rotation
         master_r0 = mat3.orthonormalize(sample.rotation.ravel().tolist())
         c = mat3.matmul(mat3.transpose(master_r0), mat3.transpose(self.alignment.rotation_entries))

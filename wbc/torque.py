@@ -141,7 +141,6 @@ class TorqueController:
         self.n = n
         self._shape = (n,)
         self.limit = np.array(robot.limits.effort, dtype=float)
-        self._negative_limit = -self.limit
         self._model = pin.Model(robot.model)
         self._model.armature[:] = self.config.armature
         self._data = self._model.createData()
