@@ -106,7 +106,9 @@ class TeleopController:
         )
         self.retargeter = PoseRetargeter(self.alignment)
         self.reference = Configuration(robot)
-        self._measured = robot.model.createData()  # forward kinematics of the measured q, tool frame only
+        # Tool-frame forward kinematics of q_ik (the retargeter's anchor) and of the measured q.
+        self._anchor = robot.model.createData()
+        self._measured = robot.model.createData()
         self._tool = robot.frame_id(robot.tool_frame)
         self.pose_task = FrameTask(
             robot.tool_frame, s.position_cost, s.orientation_cost, lm_damping=s.lm_damping
@@ -171,7 +173,7 @@ class TeleopController:
         sample = self._supervise(sample, now)
 
         # Retarget, anchored on the reference tool pose.
-        tool = self.reference.get_transform(self._tool)
+        tool = self._tool_pose(self._anchor, self.reference.q)
         self._pose.position[:] = tool.translation
         self._pose.rotation[:] = tool.rotation
         target = self.retargeter.update(sample, self._pose)
@@ -223,7 +225,7 @@ class TeleopController:
         t_reflect = clock()
 
         if q_finite:
-            placement = self._measured_tool(state.q)
+            placement = self._tool_pose(self._measured, state.q)
             out.tool_position[:] = placement.translation
             out.tool_rotation[:] = placement.rotation
         out.flags[:] = (
@@ -244,11 +246,12 @@ class TeleopController:
         out.compute_us[0] = (end - start) * 1e-3
         return out
 
-    def _measured_tool(self, q: np.ndarray) -> pin.SE3:
-        """FK(q) of the tool frame alone: joint placements and that one frame, no Jacobians."""
+    def _tool_pose(self, data: pin.Data, q: np.ndarray) -> pin.SE3:
+        """FK(q) of the tool frame alone, in ``data``: joint placements and that one frame, no Jacobians
+        (the native IK reads only q_ik, so with it nothing else computes the kinematics of q_ik)."""
         model = self.robot.model
-        pin.forwardKinematics(model, self._measured, q)
-        return pin.updateFramePlacement(model, self._measured, self._tool)
+        pin.forwardKinematics(model, data, q)
+        return pin.updateFramePlacement(model, data, self._tool)
 
     def _supervise(self, sample: MasterSample | None, now: float) -> MasterSample | None:
         """Watchdog and re-engagement latch: the sample the retargeter may see this cycle."""
