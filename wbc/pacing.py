@@ -1,12 +1,16 @@
-"""Keeping a loop at its rate: sleep most of the period, spin the last part, count deadline misses."""
+"""Keeping a loop at its rate: spin (sleep only the part of a long period beyond ``SPIN_S``), count
+deadline misses."""
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
 
-#: Sleep until this long before the deadline, then spin: time.sleep overshoots by ~50–100 µs.
-SPIN_S = 2e-4
+#: Spin for the last this-long of each period and sleep only before it, so a 1 kHz loop never sleeps.
+#: time.sleep overshoots by 50–100 µs, and on this VM a core that idles comes back with cold caches:
+#: the paced session's cycle p99 fell from 948 to 494 µs and its deadline misses from 1981 to 127 in
+#: 8 s when the loop spun instead of sleeping the first 800 µs of each period (the cost: one busy core).
+SPIN_S = 2e-3
 
 
 class RateKeeper:
