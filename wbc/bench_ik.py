@@ -364,51 +364,72 @@ def floor(steps: int) -> dict[str, float]:
 
 
 def breakdown(steps: int) -> dict[str, float]:
-    """Median µs of the pieces of our step on the circle: the tasks' rows, the limit boxes, the
-    collision rows (self + box), the whole solve without and with collision, and the integrate +
-    kinematics update (Configuration.integrate_inplace)."""
+    """Median µs of the pieces of our step on the circle. Compiled: the kernel call alone
+    (kinematics + rows + QP, no Python around it), NativeIK.solve, with collision too. Python path: the
+    tasks' rows, the limit boxes, the collision rows (self + box), the whole solve without and with
+    collision. Both: the target update (FrameTask.set_target, with its checks) and the integration
+    (Configuration.integrate_inplace)."""
     targets = Targets(steps, np.zeros(3))
     config = Configuration(ROBOT, HOME)
     frame = FrameTask(EE, 1.0, 1.0, lm_damping=LM_DAMPING)
     posture = PostureTask(POSTURE_COST, target=HOME)
     limits = [VelocityLimit(ROBOT.limits), ConfigurationLimit(ROBOT.limits)]
     avoidance = CollisionAvoidance(ROBOT, [BOX])
-    plain = DifferentialIK(config, [frame, posture], limits, regularization=REGULARIZATION)
-    guarded = DifferentialIK(config, [frame, posture], limits, avoidance, regularization=REGULARIZATION)
+    tasks = [frame, posture]
+    plain = DifferentialIK(config, tasks, limits, regularization=REGULARIZATION)
+    guarded = DifferentialIK(config, tasks, limits, avoidance, regularization=REGULARIZATION)
+    native = NativeIK(config, tasks, limits, regularization=REGULARIZATION)
+    native_guarded = NativeIK(
+        config, tasks, limits, CollisionAvoidance(ROBOT, [BOX]), regularization=REGULARIZATION
+    )
+    kernel = native._kernel  # timed bare, once NativeIK has handed it the weights
+    frame.set_target_from_configuration(config)
+    native.solve(config, DT)
     A, b = np.empty((6, 6)), np.empty(6)
     G, h = np.empty((16, 6)), np.empty(16)
     names = (
-        "frame_task",
-        "posture_task",
-        "limit_boxes",
-        "collision_rows",
-        "solve",
-        "solve_collision",
+        "native_kernel",
+        "native_solve",
+        "native_solve_collision",
+        "set_target",
+        "python_frame_task",
+        "python_posture_task",
+        "python_limit_boxes",
+        "python_collision_rows",
+        "python_solve",
+        "python_solve_collision",
         "integrate",
     )
     samples = {name: np.empty(steps) for name in names}
     clock = time.perf_counter_ns
     for k in range(steps):
-        frame.set_target(targets.positions[k], targets.rotations[k])
         t0 = clock()
-        frame.fill_weighted_rows(config, A, b)
+        frame.set_target(targets.positions[k], targets.rotations[k])
         t1 = clock()
-        posture.fill_weighted_rows(config, A, b)
+        kernel.solve(config.q, DT)
         t2 = clock()
+        native_guarded.solve(config, DT)
+        t3 = clock()
+        frame.fill_weighted_rows(config, A, b)
+        t4 = clock()
+        posture.fill_weighted_rows(config, A, b)
+        t5 = clock()
         for limit in limits:
             limit.velocity_bounds(config, DT, b)
-        t3 = clock()
-        avoidance.compute_rows(config, G, h)
-        t4 = clock()
-        guarded.solve(config, DT)
-        t5 = clock()
-        v = plain.solve(config, DT).v
         t6 = clock()
-        config.integrate_inplace(v, DT)
+        avoidance.compute_rows(config, G, h)
         t7 = clock()
-        for name, duration in zip(
-            names, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t6 - t5, t5 - t4, t7 - t6), strict=True
-        ):
+        guarded.solve(config, DT)
+        t8 = clock()
+        plain.solve(config, DT)
+        t9 = clock()
+        v = native.solve(config, DT).v
+        t10 = clock()
+        config.integrate_inplace(v, DT)
+        t11 = clock()
+        native_pieces = (t2 - t1, t10 - t9, t3 - t2, t1 - t0)
+        python_pieces = (t4 - t3, t5 - t4, t6 - t5, t7 - t6, t9 - t8, t8 - t7)
+        for name, duration in zip(names, (*native_pieces, *python_pieces, t11 - t10), strict=True):
             samples[name][k] = duration
     return {f"{name}_median_us": float(np.median(values) * 1e-3) for name, values in samples.items()}
 
