@@ -354,7 +354,6 @@ class MujocoWorld:
             return out
         geom_body, tool = m.geom_bodyid, self._tool_body
         tx, ty, tz = self.tool_position.tolist()
-        total = [0.0] * 6
         for i in range(d.ncon):
             contact = d.contact[i]
             b1, b2 = geom_body[contact.geom1], geom_body[contact.geom2]
@@ -369,11 +368,7 @@ class MujocoWorld:
                 fx, fy, fz, mx, my, mz = -fx, -fy, -fz, -mx, -my, -mz
             px, py, pz = contact.pos.tolist()
             rx, ry, rz = px - tx, py - ty, pz - tz
-            for k, value in enumerate(
-                (fx, fy, fz, mx + ry * fz - rz * fy, my + rz * fx - rx * fz, mz + rx * fy - ry * fx)
-            ):
-                total[k] += value
-        out[:] = total
+            out += (fx, fy, fz, mx + ry * fz - rz * fy, my + rz * fx - rx * fz, mz + rx * fy - ry * fx)
         return out
 
     def contact_force(self) -> np.ndarray:
