@@ -31,6 +31,8 @@ def test_periods_start_on_schedule_and_overruns_are_counted() -> None:
         clock.work(1.5e-3 if k == 4 else 0.4e-3)  # cycle 4 overruns its period
         pacer.wait()
     assert pacer.misses == 1
+    assert pacer.work_s[4] == pytest.approx(1.5e-3, abs=5e-6)
+    assert max(pacer.work_s[:4] + pacer.work_s[5:]) == pytest.approx(0.4e-3, abs=5e-6)
     gaps = [b - a for a, b in zip(starts, starts[1:], strict=False)]
     for k, gap in enumerate(gaps):
         if k == 4:

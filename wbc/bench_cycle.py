@@ -48,9 +48,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'stage':<22s}{'median µs':>12s}{'p99 µs':>10s}{'max µs':>10s}")
     for row in rows:
         print(f"{row['stage']:<22s}{row['median_us']:>12.1f}{row['p99_us']:>10.1f}{row['max_us']:>10.1f}")
+    print(
+        f"whole loop (both stations, physics, recording): median {metrics['loop_median_us']:.0f} µs, "
+        f"p99 {metrics['loop_p99_us']:.0f} µs, max {metrics['loop_max_us']:.0f} µs; "
+        f"{metrics['loop_stalls']} stalls over 2 periods"
+    )
     print(f"achieved loop rate {rate:.1f} Hz, deadline misses {metrics['deadline_misses']}")
     if args.json is not None:
-        payload = {"rows": rows, "loop_rate_hz": rate, "deadline_misses": metrics["deadline_misses"]}
+        loop = {key: metrics[key] for key in ("loop_median_us", "loop_p99_us", "loop_max_us", "loop_stalls")}
+        payload = {"rows": rows, "loop_rate_hz": rate, "deadline_misses": metrics["deadline_misses"], **loop}
         args.json.write_text(json.dumps(payload, indent=2) + "\n")
     return 0
 

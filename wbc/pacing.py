@@ -18,6 +18,7 @@ class RateKeeper:
 
     :meth:`wait` returns when the next period starts. A cycle whose work ends after its deadline is a
     *deadline miss*: it is counted and the schedule restarts from now (no burst of catch-up cycles).
+    ``work_s`` keeps each cycle's work time (from the start of its period to its call of :meth:`wait`).
     """
 
     def __init__(self, period: float, clock: Callable[[], float] = time.perf_counter) -> None:
@@ -26,12 +27,16 @@ class RateKeeper:
         self.period = period
         self.clock = clock
         self.misses = 0
-        self.deadline = clock() + period
+        self.work_s: list[float] = []
+        self._start = clock()
+        self.deadline = self._start + period
 
     def wait(self) -> None:
         now = self.clock()
+        self.work_s.append(now - self._start)
         if now > self.deadline:
             self.misses += 1
+            self._start = now
             self.deadline = now + self.period
             return
         remaining = self.deadline - now
@@ -39,4 +44,5 @@ class RateKeeper:
             time.sleep(remaining - SPIN_S)
         while self.clock() < self.deadline:
             pass
+        self._start = self.deadline
         self.deadline += self.period

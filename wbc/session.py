@@ -289,6 +289,7 @@ def run_sim(
     counters = slave_end.counters
     metrics.update(
         deadline_misses=pacer.misses if pacer is not None else 0,
+        **(loop_statistics(pacer.work_s, dt) if pacer is not None else {}),
         paced=not fast,
         wall_time_s=wall if not fast else None,
         packets_received=counters.received,
@@ -307,6 +308,19 @@ def run_sim(
         if video:
             run.paths["video"] = render_video(world, signals, out_dir)
     return run
+
+
+def loop_statistics(work_s: list[float], period: float) -> dict[str, float | int]:
+    """The whole loop iteration's work (both stations, the physics, the recording) in µs: median,
+    p99, max, and how many iterations overran by more than a whole period (stalls of the process,
+    not slow cycles)."""
+    work = np.asarray(work_s) * 1e6
+    return {
+        "loop_median_us": float(np.median(work)),
+        "loop_p99_us": float(np.percentile(work, 99)),
+        "loop_max_us": float(work.max()),
+        "loop_stalls": int(np.count_nonzero(work > 2e6 * period)),
+    }
 
 
 def write_outputs(
