@@ -55,6 +55,9 @@ def test_tracking_is_scored_in_free_motion_after_the_settling_time():
     assert m["max_engage_jump_mm"] == pytest.approx(2.0)  # start-up: target 2 mm from the measured tool
     assert m["min_obstacle_distance_mm"] is None and m["min_self_distance_mm"] == pytest.approx(50.0)
     assert m["cycle_median_us"] == 100.0 and m["joint_limit_violations"] == 0
+    assert m["cycle_overruns"] == 0
+    s["cycle_us"][[10, 20, 30], 0] = (999.0, 1000.5, 2500.0)  # two control cycles longer than the 1 ms period
+    assert compute_metrics(s, joint_limits(), 0.1, rotation, DT, 3.3)["cycle_overruns"] == 2
 
 
 def test_limit_ratios_and_violations():

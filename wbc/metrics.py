@@ -5,7 +5,7 @@ Signals (each ``(n_cycles, k)``): ``t``; measured ``q``, ``dq``; references ``q_
 ``ee_pos``/``ee_rot`` (rotations row-major 3×3); ``engaged``; the true tool ``contact_force`` (base
 frame); ``master_command`` (the force the slave commands to the Touch) and ``master_force`` (what
 the Touch renders after its passivity layer), both Touch frame; ``obstacle_distance`` and
-``self_distance`` (m); ``cycle_us``.
+``self_distance`` (m); ``cycle_us`` (``cycle_overruns`` counts control cycles longer than the period).
 """
 
 from __future__ import annotations
@@ -123,4 +123,5 @@ def compute_metrics(
         "cycle_median_us": float(np.median(cycle)) if cycle.size else 0.0,
         "cycle_p99_us": float(np.percentile(cycle, 99)) if cycle.size else 0.0,
         "cycle_max_us": _max(cycle),
+        "cycle_overruns": int(np.count_nonzero(cycle > 1e6 * period_s)),
     }
