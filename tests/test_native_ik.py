@@ -227,3 +227,22 @@ def test_kernel_rejects_bad_input_and_stays_usable() -> None:
     result = ik.solve(config, DT)
     assert result.status is IKStatus.SOLVED
     np.testing.assert_allclose(result.v, 0.0, atol=1e-9)
+
+
+def test_kernel_refuses_malformed_buffers() -> None:
+    """The kernel checks what it is handed (NativeIK hands it only well-formed data)."""
+    from wbc import _ik_kernel
+
+    kernel = _ik_kernel.IKKernel(ROBOT.model.saveToString(), 1e-12, 1e-8, 100, 200, 1e-9, 1e-7)
+    with pytest.raises(ValueError, match="target position must be a C-contiguous float64 array of 3"):
+        kernel.add_frame_task(0, ROBOT.frame_id(EE), np.zeros(4), np.eye(3))
+    with pytest.raises(ValueError, match="frame id 999"):
+        kernel.add_frame_task(0, 999, np.zeros(3), np.eye(3))
+    with pytest.raises(ValueError, match="a shape needs its sizes"):
+        kernel.add_geometry("box", 0, np.zeros(2), 1, 0, np.eye(4))
+    with pytest.raises(ValueError, match="parent joint 42"):
+        kernel.add_geometry("box", 0, np.ones(3), 42, 0, np.eye(4))
+    kernel.add_joint_task(4, np.zeros(0))
+    kernel.finalize()
+    with pytest.raises(ValueError, match="q must have nq = 6"):
+        kernel.compute_qp(np.zeros(5), DT)

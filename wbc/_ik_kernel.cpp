@@ -55,6 +55,7 @@ using Array = py::array_t<double, py::array::c_style>;
 namespace {
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
+constexpr auto kNone = std::nullopt;  // an absent QP block (no equality rows, no inequality rows)
 
 enum Status : int { kSolved = 0, kInfeasible = 1, kSolverFailed = 2, kNonFinite = 3 };
 enum TaskKind : int { kFrame = 0, kPosition = 1, kOrientation = 2, kPosture = 3, kDamping = 4 };
@@ -206,6 +207,13 @@ class IKKernel {
 
   void add_geometry(const std::string& name, int shape, const Array& size, int parent_joint, int parent_frame,
                     const Array& placement) {
+    static const py::ssize_t sizes[] = {3, 1, 2, 2};  // box, sphere, cylinder, capsule
+    if (shape < 0 || shape > kCapsule || size.size() != sizes[shape] || placement.size() != 16)
+      throw std::invalid_argument(name + ": a shape needs its sizes (box 3, sphere 1, cylinder/capsule 2) "
+                                         "and a 4×4 placement");
+    if (parent_joint < 0 || parent_joint >= static_cast<int>(model_.njoints))
+      throw std::invalid_argument(name + ": parent joint " + std::to_string(parent_joint) +
+                                  " is not in the model");
     const double* s = size.data();
     std::shared_ptr<coal::CollisionGeometry> geometry;
     switch (shape) {
@@ -213,7 +221,7 @@ class IKKernel {
       case kSphere: geometry = std::make_shared<coal::Sphere>(s[0]); break;
       case kCylinder: geometry = std::make_shared<coal::Cylinder>(s[0], s[1]); break;
       case kCapsule: geometry = std::make_shared<coal::Capsule>(s[0], s[1]); break;
-      default: throw std::invalid_argument("unknown shape kind " + std::to_string(shape));
+      default: break;  // checked above
     }
     Eigen::Map<const Eigen::Matrix<double, 4, 4, Eigen::RowMajor>> M(placement.data());
     pin::SE3 pose(Matrix3(M.topLeftCorner<3, 3>()), Vector3(M.topRightCorner<3, 1>()));
@@ -226,10 +234,19 @@ class IKKernel {
                      const Array& second_masks, const Array& approach, double safety, double influence,
                      double approach_speed, int max_rows, double gjk_tolerance, double min_row_norm) {
     Collision& c = collision_;
-    for (const auto& [a, b] : pairs) c.geometry_model.addCollisionPair(pin::CollisionPair(a, b));
+    const int P = static_cast<int>(pairs.size());
+    for (const Array* table : {&first_masks, &second_masks, &approach})
+      if (table->size() != static_cast<py::ssize_t>(P) * nv_)
+        throw std::invalid_argument("collision masks and approach bounds must be (pairs × nv)");
+    const int n_geoms = static_cast<int>(c.geometry_model.ngeoms);
+    for (const auto& [a, b] : pairs) {
+      if (a < 0 || b < 0 || a >= n_geoms || b >= n_geoms || a == b)
+        throw std::invalid_argument("collision pair (" + std::to_string(a) + ", " + std::to_string(b) +
+                                    ") names unknown geoms");
+      c.geometry_model.addCollisionPair(pin::CollisionPair(a, b));
+    }
     c.geometry_data = std::make_unique<pin::GeometryData>(c.geometry_model);
     for (auto& request : c.geometry_data->distanceRequests) request.gjk_tolerance = gjk_tolerance;
-    const int P = static_cast<int>(pairs.size());
     c.n_pairs = P;
     c.max_rows = max_rows;
     c.safety = safety;
@@ -281,7 +298,7 @@ class IKKernel {
   /// returns (status, iterations, rows, min_distance, relaxed, joint_mask, row_mask) with bit i of
   /// joint_mask set if v_i sits on its box bound and bit k of row_mask if collision row k is active.
   py::tuple solve(const Array& q_array, double dt) {
-    const Eigen::Map<const Vector> q(configuration(q_array), model_.nq);
+    const Eigen::Map<const Vector> q(checked_q(q_array), model_.nq);
     if (v_out_.size() != nv_) throw std::logic_error("bind_outputs must be called before solve");
     int iterations = 0, rows = 0;
     bool relaxed = false;
@@ -307,7 +324,7 @@ class IKKernel {
 
   /// The QP of the next step without solving it: (H, g, box, G, h), the rows in use only.
   py::tuple compute_qp(const Array& q_array, double dt) {
-    const Eigen::Map<const Vector> q(configuration(q_array), model_.nq);
+    const Eigen::Map<const Vector> q(checked_q(q_array), model_.nq);
     kinematics(q);
     if (!build_objective(q, dt)) throw std::invalid_argument("the task objective is not finite");
     intersect_boxes(q, dt, all_limits_);
@@ -325,8 +342,9 @@ class IKKernel {
   const std::string& fallback_reason() const { return reason_; }
 
  private:
-  const double* configuration(const Array& q) const {
-    if (q.size() != model_.nq) throw std::invalid_argument("q must have nq = " + std::to_string(model_.nq) + " values");
+  const double* checked_q(const Array& q) const {
+    if (q.size() != model_.nq)
+      throw std::invalid_argument("q must have nq = " + std::to_string(model_.nq) + " values");
     return q.data();
   }
 
@@ -436,7 +454,8 @@ class IKKernel {
     A.template bottomRows<3>() =
         task.cost.template tail<3>().asDiagonal() * (jlog * frame_jacobian_.bottomRows<3>());
     const Eigen::Map<const Vector3> target(task.target_position.data());
-    b.template head<3>() = (placement.translation() - target).cwiseProduct(task.weighted_gain.template head<3>());
+    b.template head<3>() =
+        (placement.translation() - target).cwiseProduct(task.weighted_gain.template head<3>());
     b.template tail<3>() = -pin::log3(F).cwiseProduct(task.weighted_gain.template tail<3>());
     return task.lm_damping ? task.lm_damping * b.squaredNorm() : 0.0;
   }
@@ -571,9 +590,9 @@ class IKKernel {
     const Vector zero = Vector::Zero(nv_), one = Vector::Ones(nv_), minus_one = -one;
     if (n_rows) {
       const Matrix G = G_;
-      problem->init(eye, zero, std::nullopt, std::nullopt, G, l_, h_, minus_one, one);
+      problem->init(eye, zero, kNone, kNone, G, l_, h_, minus_one, one);
     } else {
-      problem->init(eye, zero, std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt, minus_one, one);
+      problem->init(eye, zero, kNone, kNone, kNone, kNone, kNone, minus_one, one);
     }
     problem->solve();
     return problem;
@@ -588,9 +607,9 @@ class IKKernel {
     if (with_rows) G_dense_ = G_;
     if (warm) {
       if (with_rows)
-        problem.update(H_, c_, std::nullopt, std::nullopt, G_dense_, l_, h_, lower, upper);
+        problem.update(H_, c_, kNone, kNone, G_dense_, l_, h_, lower, upper);
       else
-        problem.update(H_, c_, std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt, lower, upper);
+        problem.update(H_, c_, kNone, kNone, kNone, kNone, kNone, lower, upper);
       problem.solve();
       iterations += static_cast<int>(problem.results.info.iter);
     }
@@ -599,9 +618,9 @@ class IKKernel {
       settings.max_iter = cold_iterations_;
       settings.initial_guess = qp::InitialGuessStatus::NO_INITIAL_GUESS;
       if (with_rows)
-        problem.init(H_, c_, std::nullopt, std::nullopt, G_dense_, l_, h_, lower, upper);
+        problem.init(H_, c_, kNone, kNone, G_dense_, l_, h_, lower, upper);
       else
-        problem.init(H_, c_, std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt, lower, upper);
+        problem.init(H_, c_, kNone, kNone, kNone, kNone, kNone, lower, upper);
       problem.solve();
       settings.max_iter = warm_iterations_;
       settings.initial_guess = qp::InitialGuessStatus::WARM_START_WITH_PREVIOUS_RESULT;
@@ -678,8 +697,8 @@ PYBIND11_MODULE(_ik_kernel, m) {
   m.doc() = "The compiled fast path of wbc.ik.DifferentialIK (use it through wbc.native_ik.NativeIK).";
   py::class_<IKKernel>(m, "IKKernel")
       .def(py::init<const std::string&, double, double, int, int, double, double>(), py::arg("model_text"),
-           py::arg("regularization"), py::arg("eps_abs"), py::arg("warm_iterations"), py::arg("cold_iterations"),
-           py::arg("primal_infeasibility"), py::arg("active_tolerance"))
+           py::arg("regularization"), py::arg("eps_abs"), py::arg("warm_iterations"),
+           py::arg("cold_iterations"), py::arg("primal_infeasibility"), py::arg("active_tolerance"))
       .def_property_readonly("nv", &IKKernel::nv)
       .def("add_frame_task", &IKKernel::add_frame_task)
       .def("add_joint_task", &IKKernel::add_joint_task)

@@ -72,8 +72,8 @@ class _KernelInfo(IKInfo):
 
     __slots__ = ("_joint_mask", "_active_pairs")
 
-    def __init__(self, *args) -> None:
-        super().__init__(*args)
+    def __init__(self, iterations: int, rows: int, min_distance: float, reason: str, relaxed: bool) -> None:
+        super().__init__(iterations, rows, min_distance, reason, relaxed)
         self._joint_mask = 0
         self._active_pairs: tuple[str, ...] = ()
 
