@@ -13,6 +13,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from robots.touch import MAX_FORCE
 from sim.scenario import Scenario
@@ -260,3 +261,14 @@ def test_passivity_under_a_50_ms_round_trip():
     assert breaks_on <= 4
     assert energy_off < -1e-3
     assert breaks_off > 3 * max(breaks_on, 1)
+
+
+def test_paced_run_records_each_loop_iteration(tmp_path):
+    """A paced run keeps every iteration's work time; an iteration is a deadline miss exactly when its
+    work outlasted the period."""
+    run = run_sim(_scenario(FREE, duration=0.4), None, fast=False, progress=False)
+    loop = run.signals["loop_us"][:, 0]
+    assert loop.shape == (400,) and np.all(loop > 0)
+    assert run.metrics["deadline_misses"] == int(np.count_nonzero(loop > 1000.0))
+    assert run.metrics["loop_max_us"] == pytest.approx(loop.max())
+    assert run.metrics["loop_stalls"] == int(np.count_nonzero(loop > 2000.0))

@@ -78,14 +78,21 @@ def plot_forces(signals: dict[str, np.ndarray], force_scale: float, rotation: np
 
 
 def plot_cycle_times(signals: dict[str, np.ndarray], period_s: float, path: Path) -> None:
+    """Histogram of the control cycle's compute time and, for a paced run, of the whole loop
+    iteration's work (both stations, the physics, the recording) against the period."""
     cycle = signals["cycle_us"][:, 0]
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    ax.hist(cycle, bins=100, color="tab:blue", log=True)
-    median, p99 = np.median(cycle), np.percentile(cycle, 99)
-    ax.axvline(median, color="k", ls="--", label=f"median {median:.0f} µs")
-    ax.axvline(p99, color="tab:orange", ls="--", label=f"p99 {p99:.0f} µs")
+    series = [("control cycle", cycle, "tab:blue")]
+    if "loop_us" in signals:
+        series.append(("whole loop iteration", signals["loop_us"][:, 0], "tab:green"))
+    top = max(1.1 * period_s * 1e6, *(1.2 * float(np.percentile(values, 99.9)) for _, values, _ in series))
+    bins = np.linspace(0.0, top, 120)
+    for name, values, color in series:
+        median, p99 = np.median(values), np.percentile(values, 99)
+        ax.hist(values, bins=bins, color=color, alpha=0.6, log=True,
+                label=f"{name}: median {median:.0f} µs, p99 {p99:.0f} µs")  # fmt: skip
     ax.axvline(period_s * 1e6, color="tab:red", label=f"period {period_s * 1e6:.0f} µs")
-    ax.set_xlabel("control cycle compute time [µs]")
+    ax.set_xlabel("compute time [µs] (beyond the axis: the slowest 0.1 %)")
     ax.set_ylabel("cycles")
     ax.legend()
     fig.tight_layout()

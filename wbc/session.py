@@ -278,6 +278,8 @@ def run_sim(
         world.close()
 
     signals = recorder.series()
+    if pacer is not None and len(pacer.work_s) == len(signals["t"]):
+        signals["loop_us"] = 1e6 * np.asarray(pacer.work_s)[:, None]  # each iteration's whole work
     metrics = compute_metrics(
         signals,
         controller.limits,
@@ -289,7 +291,7 @@ def run_sim(
     counters = slave_end.counters
     metrics.update(
         deadline_misses=pacer.misses if pacer is not None else 0,
-        **(loop_statistics(pacer.work_s, dt) if pacer is not None else {}),
+        **(loop_statistics(signals["loop_us"][:, 0], dt) if "loop_us" in signals else {}),
         paced=not fast,
         wall_time_s=wall if not fast else None,
         packets_received=counters.received,
@@ -310,11 +312,10 @@ def run_sim(
     return run
 
 
-def loop_statistics(work_s: list[float], period: float) -> dict[str, float | int]:
-    """The whole loop iteration's work (both stations, the physics, the recording) in µs: median,
-    p99, max, and how many iterations overran by more than a whole period (stalls of the process,
-    not slow cycles)."""
-    work = np.asarray(work_s) * 1e6
+def loop_statistics(work: np.ndarray, period: float) -> dict[str, float | int]:
+    """The whole loop iteration's work (both stations, the physics, the recording; µs): median, p99,
+    max, and how many iterations overran by more than a whole period (stalls of the process, not
+    slow cycles)."""
     return {
         "loop_median_us": float(np.median(work)),
         "loop_p99_us": float(np.percentile(work, 99)),
