@@ -31,9 +31,21 @@ from robots.interfaces import ArmCommand, Backend  # noqa: E402
 F32 = 1e-6
 
 
+def imitation_group(size: int = 6):
+    """hebi-py's imitation group, handed out once its feedback thread has delivered a first frame.
+
+    libhebi 2.24 can deadlock releasing a group whose thread has not run yet (hebiGroupRelease joins
+    a thread that waits forever): measured here, releasing right after creation hung within 300
+    tries, and never in 300 once the first feedback had arrived."""
+    group = hebi.util.create_imitation_group(size)
+    if group.get_next_feedback(timeout_ms=1000) is None:
+        raise RuntimeError("the imitation group sent no feedback within 1 s")
+    return group
+
+
 @pytest.fixture
 def backend():
-    b = HebiBackend(hebi.util.create_imitation_group(6), feedback_hz=500.0, command_lifetime_ms=80)
+    b = HebiBackend(imitation_group(), feedback_hz=500.0, command_lifetime_ms=80)
     yield b
     b.close()
 
@@ -64,7 +76,7 @@ def test_written_command_comes_back_as_feedback(backend):
 
 def test_read_refills_one_state_and_stamps_it_with_the_clock():
     ticks = iter([10.0, 10.5, 11.0])
-    b = HebiBackend(hebi.util.create_imitation_group(6), clock=lambda: next(ticks))
+    b = HebiBackend(imitation_group(), clock=lambda: next(ticks))
     first = b.read()
     assert first.t == 10.5
     b.write(_command(np.ones(6), np.zeros(6), np.zeros(6)))
@@ -113,7 +125,7 @@ class _DropoutGroup:
     (what hebi-py returns on a timeout) while ``silent`` is True."""
 
     def __init__(self) -> None:
-        self.inner = hebi.util.create_imitation_group(6)
+        self.inner = imitation_group()
         self.silent = False
 
     def __getattr__(self, name):
@@ -225,7 +237,7 @@ def test_close_stops_streaming(backend):
 )
 def test_constructor_rejects_bad_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        HebiBackend(hebi.util.create_imitation_group(6), **kwargs)
+        HebiBackend(imitation_group(), **kwargs)
 
 
 def test_missing_hebi_names_the_extra(monkeypatch):
