@@ -178,6 +178,12 @@ class HebiBackend:
                 f"HEBI lookup for family {family!r} returned {group.size} modules, "
                 f"expected {len(names)} ({names})"
             )
+        # The first feedback proves the modules answer; it also matters to libhebi 2.24, which can hang
+        # releasing a group whose feedback thread never ran (seen with imitation groups, tests/).
+        if group.get_next_feedback(timeout_ms=timeout_ms) is None:
+            raise HebiUnavailableError(
+                f"the HEBI group {family!r} {names} was found but sent no feedback within {timeout_ms} ms"
+            )
         backend = cls(
             group,
             feedback_hz=feedback_hz,
