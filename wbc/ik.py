@@ -257,8 +257,8 @@ class DifferentialIK:
         return self._H.copy(), self._c.copy(), self._box.copy(), self._G[:rows].copy(), self._h[:rows].copy()
 
     def solve(self, configuration: Configuration, dt: float) -> IKResult:
-        """The joint velocity for the next ``dt`` seconds from ``configuration`` (whose kinematics
-        must be up to date, as after ``Configuration.update``)."""
+        """The joint velocity for the next ``dt`` seconds from ``configuration`` (the tasks read its
+        kinematics, which it computes for its current q on first use)."""
         check_dt(dt)
         if configuration.model is not self.model:
             raise ValueError("configuration belongs to a different model than this solver")

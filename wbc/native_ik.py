@@ -2,7 +2,7 @@
 
 :class:`NativeIK` takes the same tasks, limits and collision avoidance as
 :class:`~wbc.ik.DifferentialIK` and gives the same answer (tests/test_native_ik.py holds the two to
-1e-6 rad/s, with the same statuses and fallbacks), but one ``solve`` is one call into
+1e-9 rad/s, with the same statuses and fallbacks), but one ``solve`` is one call into
 ``wbc._ik_kernel`` (wbc/_ik_kernel.cpp): forward kinematics and Jacobians (Pinocchio), distances and
 witness points (coal), the stacked task rows, the velocity box, the damper rows and the warm-started
 proxqp solve, all without returning to Python. It reads ``configuration.q`` only: the kernel runs its
@@ -148,6 +148,8 @@ class NativeIK:
 
     @staticmethod
     def _add_collision(kernel: _ik_kernel.IKKernel, collision: CollisionAvoidance) -> None:
+        """Hand the kernel every geom (robot and obstacles), the pairs, their joint masks and motion
+        bounds, and the damper constants: the same pairs as ``collision``, with their own state."""
         for geom in collision.geometry_model.geometryObjects:
             shape, size = _shape(geom.geometry)
             kernel.add_geometry(
