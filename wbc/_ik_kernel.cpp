@@ -152,6 +152,9 @@ class IKKernel {
     previous_velocity_ = Vector::Zero(nv_);
     v_ = Vector::Zero(nv_);
     box_ = RowMatrix(2, nv_);
+    bounds_ = RowMatrix(2, nv_);
+    box_lower_ = box_upper_ = row_ = Eigen::RowVectorXd(nv_);
+    qp_lower_ = qp_upper_ = Vector(nv_);
     frame_jacobian_ = Matrix::Zero(6, nv_);
   }
 
@@ -443,7 +446,8 @@ class IKKernel {
       // e = log3(E), J = Jlog3(E)ᵀ J_ω with E = R R*ᵀ.
       const Matrix3 E = placement.rotation() * target_rotation_t;
       pin::Jlog3(E, jlog);
-      A = task.cost.asDiagonal() * (jlog.transpose() * frame_jacobian_.bottomRows<3>());
+      const Matrix3 S = task.cost.asDiagonal() * jlog.transpose();  // rows scaled first: 3×3, on the stack
+      A.noalias() = S * frame_jacobian_.bottomRows<3>();
       b = pin::log3(E).cwiseProduct(task.weighted_gain);
       return task.lm_damping ? task.lm_damping * b.squaredNorm() : 0.0;
     }
@@ -451,8 +455,8 @@ class IKKernel {
     const Matrix3 F = target_rotation_t.transpose() * placement.rotation().transpose();
     pin::Jlog3(F, jlog);
     A.template topRows<3>() = task.cost.template head<3>().asDiagonal() * frame_jacobian_.topRows<3>();
-    A.template bottomRows<3>() =
-        task.cost.template tail<3>().asDiagonal() * (jlog * frame_jacobian_.bottomRows<3>());
+    const Matrix3 S_R = task.cost.template tail<3>().asDiagonal() * jlog;
+    A.template bottomRows<3>().noalias() = S_R * frame_jacobian_.bottomRows<3>();
     const Eigen::Map<const Vector3> target(task.target_position.data());
     b.template head<3>() =
         (placement.translation() - target).cwiseProduct(task.weighted_gain.template head<3>());
@@ -468,8 +472,8 @@ class IKKernel {
       return;
     }
     bool first = true;
-    Eigen::RowVectorXd lower(nv_), upper(nv_);
-    RowMatrix bounds(2, nv_);
+    RowMatrix& bounds = bounds_;
+    Eigen::RowVectorXd &lower = box_lower_, &upper = box_upper_;
     for (std::size_t index : order) {
       const BoxLimit& limit = limits_[index];
       switch (limit.kind) {
@@ -526,8 +530,9 @@ class IKKernel {
     // each row divided by its norm; rows no joint can move (norm ≤ MIN_ROW_NORM) are dropped.
     int kept = 0;
     for (int k = 0; k < count; ++k) {
-      Eigen::RowVectorXd row = (c.lines[0].row(k) * data_.J).cwiseProduct(c.row_masks[0].row(k)) -
-                               (c.lines[1].row(k) * data_.J).cwiseProduct(c.row_masks[1].row(k));
+      Eigen::RowVectorXd& row = row_;
+      row.noalias() = (c.lines[0].row(k) * data_.J).cwiseProduct(c.row_masks[0].row(k)) -
+                      (c.lines[1].row(k) * data_.J).cwiseProduct(c.row_masks[1].row(k));
       const double norm = row.norm();
       if (!(norm > c.min_row_norm)) continue;
       G_.row(kept) = row / norm;
@@ -603,7 +608,9 @@ class IKKernel {
   int solve_qp(bool warm, int& iterations) {
     const bool with_rows = rows_used_ > 0;
     qp::dense::QP<double>& problem = with_rows ? *qp_rows_ : *qp_box_;
-    const Vector lower = box_.row(0).transpose(), upper = box_.row(1).transpose();
+    Vector &lower = qp_lower_, &upper = qp_upper_;
+    lower = box_.row(0).transpose();
+    upper = box_.row(1).transpose();
     if (with_rows) G_dense_ = G_;
     if (warm) {
       if (with_rows)
@@ -686,6 +693,10 @@ class IKKernel {
   RowMatrix A_, box_, G_;
   Matrix H_, G_dense_, frame_jacobian_;
   Vector b_, c_, h_, l_, Gv_, v_, previous_velocity_;
+  // Scratch of the per-cycle steps, sized once (no allocation in the loop).
+  RowMatrix bounds_;
+  Eigen::RowVectorXd box_lower_, box_upper_, row_;
+  Vector qp_lower_, qp_upper_;
   std::unique_ptr<qp::dense::QP<double>> qp_box_, qp_rows_;
   Array v_out_, box_out_;
   std::string reason_;
