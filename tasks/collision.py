@@ -23,10 +23,25 @@ touch it). Culling by a motion bound: each pair keeps a lower bound on its dista
 exact distance, lowered every cycle by the most the joint step since could have closed it
 (Σ_j R_j |Δq_j| over the joints moving either geom, R_j the reach from joint j's axis) — and only
 pairs whose bound has fallen under d_i call coal.
+
+The look-ahead check. One witness point per pair linearises d well only where the closest points are
+unique. When two faces (or a face and an edge) are nearly parallel, the witness point is one point of
+a whole patch: a rotation about an axis through it leaves its rate at zero while a corner of the
+patch dives in, ρ |ω| dt per step (a 14 cm wrist housing turning at 9 rad/s: 0.5 mm in 1 ms). So
+every solved step is checked against the exact geometry before it is returned: the distances of
+the rows' pairs at q⁺ = q ⊕ v dt (coal again, forward kinematics only). A pair that would end under
+min(d_s, d) gets a second row, the damper linearised at q⁺ with the witness points there,
+
+    d(q⁺) + ∇d(q⁺)·(v' − v) dt ≥ d − ξ dt (d − d_s)/(d_i − d_s)   (the damper's own promise for the step),
+
+and the QP is solved again with it (at most ``LOOKAHEAD_ROUNDS`` times, ``LOOKAHEAD_ROWS`` extra rows
+in all); a step still short after that is refused (v = 0). The checked clearance is then d_s to
+``LOOKAHEAD_TOLERANCE`` for the pairs with rows (the ``max_rows`` closest inside d_i).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import coal
@@ -48,6 +63,12 @@ MIN_ROW_NORM = 1e-9
 #: exact enough that the rows match the measured distance rate to ~1e-6 m/s.
 GJK_TOLERANCE = 1e-9
 
+#: The look-ahead check (module docstring): rounds of extra rows a step may get, the extra rows
+#: reserved for them, and how far under min(d_s, d) a checked step may end (the second-order slack).
+LOOKAHEAD_ROUNDS = 3
+LOOKAHEAD_ROWS = 4
+LOOKAHEAD_TOLERANCE = 1e-7  # m
+
 
 def obstacle_shape(obstacle: Obstacle) -> coal.CollisionGeometry:
     """The coal primitive of an obstacle (box: full extents; cylinder/capsule: radius, length along z)."""
@@ -59,6 +80,16 @@ def obstacle_shape(obstacle: Obstacle) -> coal.CollisionGeometry:
     if obstacle.shape == "cylinder":
         return coal.Cylinder(size[0], size[1])
     return coal.Capsule(size[0], size[1])
+
+
+def _wrench_lines(result: coal.DistanceResult, out: np.ndarray) -> None:
+    """out[0], out[1] = [n; p_a × n], [n; p_b × n]: the witness points p_a, p_b and the normal n of a
+    distance result as wrench lines, so that nᵀ J_p v = fᵀ J v with the WORLD joint Jacobian J."""
+    nx, ny, nz = result.normal.tolist()
+    ax, ay, az = result.getNearestPoint1().tolist()
+    bx, by, bz = result.getNearestPoint2().tolist()
+    out[0] = (nx, ny, nz, ay * nz - az * ny, az * nx - ax * nz, ax * ny - ay * nx)
+    out[1] = (nx, ny, nz, by * nz - bz * ny, bz * nx - bx * nz, bx * ny - by * nx)
 
 
 def _joint_gap(model: pin.Model, a: int, b: int) -> int:
@@ -189,6 +220,10 @@ class CollisionAvoidance:
         self.active_pairs = np.empty(0, dtype=np.intp)
         self.distances = np.empty(0)
         self.row_norms = np.empty(0)
+        # The look-ahead check's kinematics, distances and wrench lines at q ⊕ v dt.
+        self._ahead = model.createData()
+        self._ahead_distances = np.empty(max_rows)
+        self._ahead_lines = np.empty((2, max_rows, 6))
 
     @property
     def n_pairs(self) -> int:
@@ -227,11 +262,7 @@ class CollisionAvoidance:
             distance = result.min_distance
             bounds[p] = distance
             if distance < d_i:
-                nx, ny, nz = result.normal.tolist()
-                ax, ay, az = result.getNearestPoint1().tolist()
-                bx, by, bz = result.getNearestPoint2().tolist()
-                lines[0, count] = (nx, ny, nz, ay * nz - az * ny, az * nx - ax * nz, ax * ny - ay * nx)
-                lines[1, count] = (nx, ny, nz, by * nz - bz * ny, bz * nx - bx * nz, bx * ny - by * nx)
+                _wrench_lines(result, lines[:, count])
                 masks[:, count] = pair_masks[:, p]
                 self._distances[count] = distance
                 self._row_pairs[count] = p
@@ -276,6 +307,55 @@ class CollisionAvoidance:
         np.divide(bound, norms, out=bound)
         np.divide(rows, norms[:, None], out=rows)
         return count
+
+    def check_step(self, q_next: np.ndarray) -> list[int]:
+        """The look-ahead check (module docstring): the indices k of the last rows whose pair would be
+        closer than min(d_s, d_k) − LOOKAHEAD_TOLERANCE at ``q_next`` (exact distances from coal,
+        after forward kinematics into a private data)."""
+        model, data = self.robot.model, self._ahead
+        pin.forwardKinematics(model, data, q_next)
+        pin.updateGeometryPlacements(model, data, self.geometry_model, self.geometry_data)
+        late = []
+        d_s = self.safety_distance
+        pairs, distances = self.active_pairs.tolist(), self.distances.tolist()
+        for k, (p, distance) in enumerate(zip(pairs, distances, strict=True)):
+            result = pin.computeDistance(self.geometry_model, self.geometry_data, p)
+            self._ahead_distances[k] = result.min_distance
+            if result.min_distance < min(d_s, distance) - LOOKAHEAD_TOLERANCE:
+                _wrench_lines(result, self._ahead_lines[:, k])
+                late.append(k)
+        return late
+
+    def lookahead_rows(
+        self, q_next: np.ndarray, v: np.ndarray, dt: float, late: Sequence[int], G: np.ndarray, h: np.ndarray
+    ) -> list[int]:
+        """Fill ``G[:m]``, ``h[:m]`` with the rows of the ``late`` pairs of the last ``check_step``
+        linearised at q⁺ = ``q_next`` (= q ⊕ v dt), each of unit norm, and return the m indices k
+        (into the last rows) they are for:
+
+            d⁺ − g (v' − v) dt ≥ d − ξ dt (d − d_s)/(d_i − d_s)
+            ⇔  g v' ≤ g v + (d⁺ − d + ξ dt (d − d_s)/(d_i − d_s)) / dt
+
+        with g = −∇d(q⁺) from the witness points at q⁺ (the sign of the damper rows). A pair no joint
+        can move at q⁺ gets no row."""
+        model, data = self.robot.model, self._ahead
+        pin.computeJointJacobians(model, data, q_next)
+        J = data.J
+        filled = []
+        for k in late:
+            p = int(self.active_pairs[k])
+            lines = self._ahead_lines[:, k]
+            row = G[len(filled)]
+            np.subtract((lines[0] @ J) * self._masks[0, p], (lines[1] @ J) * self._masks[1, p], out=row)
+            norm = math.sqrt(float(row.dot(row)))
+            if not norm > MIN_ROW_NORM:
+                continue
+            distance = float(self.distances[k])
+            target = distance - self._rate * dt * (distance - self.safety_distance)
+            h[len(filled)] = (float(row.dot(v)) + (float(self._ahead_distances[k]) - target) / dt) / norm
+            row /= norm
+            filled.append(k)
+        return filled
 
     def compute_qp_inequalities(self, configuration: Configuration) -> tuple[np.ndarray, np.ndarray]:
         """``(G, h)`` with ``G v ≤ h`` for the pairs closer than d_i (fresh arrays, k × nv and k; rows

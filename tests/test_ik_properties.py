@@ -1,7 +1,8 @@
 """Property tests: random streams of targets (reachable and not, jumping and gliding) never drive the
 arm past its joint position or velocity limits, never bring two geoms closer than the safety
-distance, and never produce NaN. Clearances are measured by an independent, uncalled full coal
-distance computation over every pair that may collide, not by the solver's culled pair list."""
+distance (to the look-ahead check's 0.1 µm), and never produce NaN. Clearances are measured by an
+independent, uncalled full coal distance computation over every pair that may collide, not by the
+solver's culled pair list."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from robots.a2085 import HOME
@@ -26,6 +27,7 @@ from tasks import (
     PostureTask,
     VelocityLimit,
 )
+from tasks.collision import LOOKAHEAD_TOLERANCE
 from wbc.ik import DifferentialIK
 from wbc.native_ik import NativeIK
 
@@ -103,9 +105,16 @@ segments = st.lists(
 )
 
 
+#: A stream hypothesis found (CI, before the look-ahead check): the wrist housing's face nearly parallel
+#: to the box, the solver turned it about the witness point at 9.4 rad/s and a corner came 0.05 mm
+#: inside the safety distance in one step.
+CORNER_TURNING_IN = [("reachable", 96, 153, False), ("reachable", 1, 169, False)]
+
+
 @pytest.mark.parametrize("solver", [DifferentialIK, NativeIK], ids=["python", "native"])
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(stream=segments, acceleration=st.booleans())
+@example(stream=CORNER_TURNING_IN, acceleration=False)
 def test_random_target_streams_respect_every_limit(solver, stream, acceleration) -> None:
     config = Configuration(ROBOT, HOME)
     frame = FrameTask("end_effector", 1.0, 1.0)
@@ -137,4 +146,38 @@ def test_random_target_streams_respect_every_limit(solver, stream, acceleration)
             assert np.all(q >= LIMITS.position_lower) and np.all(q <= LIMITS.position_upper)
             worst_clearance = min(worst_clearance, CLEARANCE.minimum(q))
         start = goal
-    assert worst_clearance >= DEFAULT_SAFETY_DISTANCE, f"clearance {worst_clearance:.5f} m"
+    floor = DEFAULT_SAFETY_DISTANCE - LOOKAHEAD_TOLERANCE
+    assert worst_clearance >= floor, f"clearance {worst_clearance:.6f} m"
+
+
+def test_the_lookahead_check_catches_a_corner_turning_in() -> None:
+    """On CORNER_TURNING_IN both solvers, in lockstep, add a look-ahead row on the same step, agree on
+    every step, and keep the clearance; the one-witness-point rows alone let the corner 0.05 mm in."""
+    solvers, configs, frames = [], [], []
+    for solver in (DifferentialIK, NativeIK):
+        config = Configuration(ROBOT, HOME)
+        frame = FrameTask("end_effector", 1.0, 1.0)
+        frame.set_target_from_configuration(config)
+        tasks = [frame, PostureTask(1e-3, target=HOME), DampingTask(1e-6)]
+        limits = [VelocityLimit(LIMITS), ConfigurationLimit(LIMITS)]
+        solvers.append(solver(config, tasks, limits, CollisionAvoidance(ROBOT, OBSTACLES)))
+        configs.append(config)
+        frames.append(frame)
+    start, worst, lookahead_steps = frames[0].target, np.inf, []
+    for kind, seed, steps, _ in CORNER_TURNING_IN:
+        goal = target_pose(kind, seed)
+        for k in range(steps):
+            for frame in frames:
+                frame.set_target_transform(pin.SE3.Interpolate(start, goal, (k + 1) / steps))
+            python, native = (ik.solve(config, DT) for ik, config in zip(solvers, configs, strict=True))
+            assert python.ok and native.ok
+            np.testing.assert_allclose(native.v, python.v, atol=5e-8)
+            assert native.info.lookahead_rows == python.info.lookahead_rows
+            if python.info.lookahead_rows:
+                lookahead_steps.append(k)
+            for config in configs:
+                config.integrate_inplace(python.v, DT)
+            worst = min(worst, CLEARANCE.minimum(configs[0].q))
+        start = goal
+    assert lookahead_steps
+    assert worst >= DEFAULT_SAFETY_DISTANCE - LOOKAHEAD_TOLERANCE

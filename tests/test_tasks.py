@@ -25,6 +25,7 @@ from tasks import (
     VelocityLimit,
     self_collision_pairs,
 )
+from tasks.collision import LOOKAHEAD_TOLERANCE
 
 ROBOT = load_robot("a2085")
 RNG = np.random.default_rng(7)
@@ -342,6 +343,47 @@ def test_collision_rows_predict_the_distance_rate() -> None:
             rates.append([coal_distance(gm, gd, a, b) for a, b in rows_pairs])
         d_dot = (np.array(rates[0]) - np.array(rates[1])) / (2 * eps)
         np.testing.assert_allclose((G @ v) * scale, -d_dot, atol=2e-5)
+
+
+def test_lookahead_rows_linearise_the_distance_at_the_step_end() -> None:
+    """check_step flags exactly the pairs coal puts under min(d_s, d) at q⁺ = q ⊕ v dt, and each look-ahead
+    row is the damper written at q⁺: G_k = −∇d(q⁺)/‖∇d‖ (central differences of coal's distance) and
+    h_k ‖∇d‖ = −∇d·v + (d⁺ − d + ξ dt (d − d_s)/(d_i − d_s))/dt, which the step v itself violates."""
+    avoidance = CollisionAvoidance(ROBOT, [BOX], influence_distance=0.08)
+    q0 = np.array([0.35, 1.0, 2.3, 2.1, -1.3, 0.4])  # as above: off the parallel-face poses
+    avoidance.compute_qp_inequalities(Configuration(ROBOT, q0))
+    d = avoidance.distances.copy()
+    pairs = [avoidance.pairs[p] for p in avoidance.active_pairs]
+    d_s = avoidance.safety_distance
+    rate = avoidance.approach_speed / (avoidance.influence_distance - d_s)
+    gm, gd = avoidance.geometry_model, pin.GeometryData(avoidance.geometry_model)
+    data = ROBOT.model.createData()
+
+    def distances(q: np.ndarray) -> np.ndarray:
+        pin.updateGeometryPlacements(ROBOT.model, data, gm, gd, q)
+        return np.array([coal_distance(gm, gd, a, b) for a, b in pairs])
+
+    dt, eps, flagged = 1e-3, 1e-6, 0
+    for _ in range(6):
+        v = RNG.normal(size=6) * 3.0
+        q_next = pin.integrate(ROBOT.model, q0, v * dt)
+        d_next = distances(q_next)
+        late = avoidance.check_step(q_next)
+        assert late == [k for k in range(len(d)) if d_next[k] < min(d_s, d[k]) - LOOKAHEAD_TOLERANCE]
+        G, h = np.zeros((len(late), 6)), np.zeros(len(late))
+        filled = avoidance.lookahead_rows(q_next, v, dt, late, G, h)
+        assert filled == late
+        flagged += len(late)
+        plus = [distances(pin.integrate(ROBOT.model, q_next, eps * e)) for e in np.eye(6)]
+        minus = [distances(pin.integrate(ROBOT.model, q_next, -eps * e)) for e in np.eye(6)]
+        gradient = ((np.array(plus) - np.array(minus)) / (2 * eps)).T[late]
+        norms = np.linalg.norm(gradient, axis=1)
+        np.testing.assert_allclose(G, -gradient / norms[:, None], atol=1e-6)
+        target = d[late] - rate * dt * (d[late] - d_s)
+        expected = -gradient @ v + (d_next[late] - target) / dt
+        np.testing.assert_allclose(h * norms, expected, rtol=1e-6, atol=1e-6)
+        assert np.all(G @ v > h)
+    assert flagged > 0
 
 
 def test_collision_parameters_are_validated() -> None:

@@ -121,6 +121,8 @@ struct Collision {
   int n_pairs = 0;
   int max_rows = 0;
   double safety = 0.0, influence = 0.0, rate = 0.0, min_row_norm = 0.0;
+  int lookahead_rounds = 0, lookahead_rows = 0;
+  double lookahead_tolerance = 0.0;
   RowMatrix masks[2];  // (pairs, nv): 1 where the joint moves the pair's first / second geom
   RowMatrix approach;  // (pairs, nv): Σ R_j over the joints moving either geom
   Vector lower_bounds;  // a lower bound on each pair's distance
@@ -131,7 +133,20 @@ struct Collision {
   RowMatrix row_masks[2];
   Vector distances;
   std::vector<int> row_pairs;
+  // The look-ahead check at q ⊕ v dt: distances and wrench lines of the rows' pairs, the late rows, the
+  // rows filled for them and the pairs of the extra rows.
+  Vector ahead_distances;
+  RowMatrix ahead_lines[2];
+  std::vector<int> late, filled, lookahead_pairs;
 };
+
+/// out = [n; p_a × n], [n; p_b × n] of a distance result (tasks/collision.py _wrench_lines).
+void wrench_lines(const coal::DistanceResult& result, RowMatrix (&lines)[2], int row) {
+  const Vector3 n = result.normal;
+  const Vector3 a = result.nearest_points[0], b = result.nearest_points[1];
+  lines[0].row(row) << n.transpose(), a.cross(n).transpose();
+  lines[1].row(row) << n.transpose(), b.cross(n).transpose();
+}
 
 class IKKernel {
  public:
@@ -148,6 +163,7 @@ class IKKernel {
       if (model_.joints[j].nq() != model_.joints[j].nv())
         throw std::invalid_argument("the native IK supports joints with nq = nv only (revolute, prismatic)");
     data_ = pin::Data(model_);
+    ahead_ = pin::Data(model_);
     nv_ = model_.nv;
     previous_velocity_ = Vector::Zero(nv_);
     v_ = Vector::Zero(nv_);
@@ -235,7 +251,8 @@ class IKKernel {
 
   void set_collision(const std::vector<std::pair<int, int>>& pairs, const Array& first_masks,
                      const Array& second_masks, const Array& approach, double safety, double influence,
-                     double approach_speed, int max_rows, double gjk_tolerance, double min_row_norm) {
+                     double approach_speed, int max_rows, double gjk_tolerance, double min_row_norm,
+                     int lookahead_rounds, int lookahead_rows, double lookahead_tolerance) {
     Collision& c = collision_;
     const int P = static_cast<int>(pairs.size());
     for (const Array* table : {&first_masks, &second_masks, &approach})
@@ -267,7 +284,16 @@ class IKKernel {
     }
     c.distances = Vector(P);
     c.row_pairs.assign(P, 0);
-    n_rows_ = max_rows;
+    c.lookahead_rounds = lookahead_rounds;
+    c.lookahead_rows = lookahead_rows;
+    c.lookahead_tolerance = lookahead_tolerance;
+    c.ahead_distances = Vector(max_rows);
+    for (int side = 0; side < 2; ++side) c.ahead_lines[side] = RowMatrix(max_rows, 6);
+    c.late.reserve(max_rows);
+    c.filled.reserve(max_rows);
+    c.lookahead_pairs.assign(lookahead_rows, 0);
+    n_rows_ = max_rows + lookahead_rows;
+    q_next_ = Vector(model_.nq);
     G_ = RowMatrix::Zero(n_rows_, nv_);
     h_ = Vector::Constant(n_rows_, kInf);
     l_ = Vector::Constant(n_rows_, -kInf);
@@ -298,14 +324,15 @@ class IKKernel {
   }
 
   /// One step from q (nq) for dt seconds: v (0 unless solved) and the box into the bound outputs;
-  /// returns (status, iterations, rows, min_distance, relaxed, joint_mask, row_mask) with bit i of
-  /// joint_mask set if v_i sits on its box bound and bit k of row_mask if collision row k is active.
+  /// returns (status, iterations, rows, min_distance, relaxed, lookahead_rows, joint_mask, row_mask) with
+  /// bit i of joint_mask set if v_i sits on its box bound and bit k of row_mask if collision row k is active
+  /// (rows counts the look-ahead rows too).
   py::tuple solve(const Array& q_array, double dt) {
     const Eigen::Map<const Vector> q(checked_q(q_array), model_.nq);
     if (v_out_.size() != nv_) throw std::logic_error("bind_outputs must be called before solve");
-    int iterations = 0, rows = 0;
+    int iterations = 0, rows = 0, extra = 0;
     bool relaxed = false;
-    const int status = step(q, dt, iterations, rows, relaxed);
+    const int status = step(q, dt, iterations, rows, relaxed, extra);
     Eigen::Map<Vector> v(v_out_.mutable_data(), nv_);
     Eigen::Map<RowMatrix>(box_out_.mutable_data(), 2, nv_) = box_;
     long joint_mask = 0, row_mask = 0;
@@ -322,7 +349,8 @@ class IKKernel {
     } else {
       v.setZero();
     }
-    return py::make_tuple(status, iterations, rows, min_distance(rows), relaxed, joint_mask, row_mask);
+    return py::make_tuple(status, iterations, rows, min_distance(rows - extra), relaxed, extra, joint_mask,
+                          row_mask);
   }
 
   /// The QP of the next step without solving it: (H, g, box, G, h), the rows in use only.
@@ -337,9 +365,13 @@ class IKKernel {
     return py::make_tuple(to_numpy(Matrix(H_)), to_numpy(c_), to_numpy(box_), to_numpy(G), to_numpy(h));
   }
 
-  /// The pair index of each of the last step's collision rows.
+  /// The pair index of each of the last step's collision rows (the look-ahead rows last).
   std::vector<int> row_pairs() const {
-    return std::vector<int>(collision_.row_pairs.begin(), collision_.row_pairs.begin() + rows_used_);
+    const Collision& c = collision_;
+    const int extra = rows_used_ - base_rows_;
+    std::vector<int> pairs(c.row_pairs.begin(), c.row_pairs.begin() + base_rows_);
+    pairs.insert(pairs.end(), c.lookahead_pairs.begin(), c.lookahead_pairs.begin() + extra);
+    return pairs;
   }
 
   const std::string& fallback_reason() const { return reason_; }
@@ -351,7 +383,8 @@ class IKKernel {
     return q.data();
   }
 
-  int step(const Eigen::Map<const Vector>& q, double dt, int& iterations, int& rows, bool& relaxed) {
+  int step(const Eigen::Map<const Vector>& q, double dt, int& iterations, int& rows, bool& relaxed,
+           int& extra) {
     reason_.clear();
     kinematics(q);
     if (!build_objective(q, dt)) return fallback(kNonFinite, "the task objective is not finite");
@@ -360,15 +393,30 @@ class IKKernel {
     if (rows && !std::isfinite(G_.topRows(rows).sum() + h_.head(rows).sum()))
       return fallback(kNonFinite, "a collision row is not finite");
 
+    int status = solve_within_limits(q, dt, rows, iterations, relaxed);
+    if (status == kSolved && rows) status = look_ahead(q, dt, rows, iterations, relaxed, extra);
+    rows += extra;
+    if (status != kSolved) return fallback(status, reason_);
+    previous_velocity_ = v_;
+    return kSolved;
+  }
+
+  /// Solve with the first ``rows`` collision rows (wbc/ik.py _solve_within_limits): the soft limits yield
+  /// when a row cannot be met in the box or the QP fails with them; the solution is clipped into the box
+  /// and checked against the rows (Gv_ holds G v).
+  int solve_within_limits(const Eigen::Map<const Vector>& q, double dt, int rows, int& iterations,
+                          bool& relaxed) {
     const bool soft = hard_limits_.size() < all_limits_.size();
     if (rows && rows_unreachable(rows)) {
       // Some row cannot be met anywhere in the box: drop the soft limits, or stop if that is not enough.
-      if (soft) {
+      if (soft && !relaxed) {
         intersect_boxes(q, dt, hard_limits_);
         relaxed = true;
       }
-      if (!soft || rows_unreachable(rows))
-        return fallback(kInfeasible, "a collision row cannot be met within the velocity box");
+      if (!soft || rows_unreachable(rows)) {
+        reason_ = "a collision row cannot be met within the velocity box";
+        return kInfeasible;
+      }
     }
     int status = solve_qp(true, iterations);
     if ((status == kInfeasible || status == kSolverFailed) && soft && !relaxed) {
@@ -377,7 +425,7 @@ class IKKernel {
       status = solve_qp(false, iterations);
       relaxed = true;
     }
-    if (status != kSolved) return fallback(status, reason_);
+    if (status != kSolved) return status;
 
     v_ = v_.cwiseMin(box_.row(1).transpose()).cwiseMax(box_.row(0).transpose());
     if (rows) {
@@ -386,11 +434,84 @@ class IKKernel {
       if (worst > active_tolerance_ * (1.0 + h_.head(rows).cwiseAbs().maxCoeff())) {
         char text[96];
         std::snprintf(text, sizeof text, "solution violates a collision row by %.3g", worst);
-        return fallback(kSolverFailed, text);
+        reason_ = text;
+        return kSolverFailed;
       }
     }
-    previous_velocity_ = v_;
     return kSolved;
+  }
+
+  /// The look-ahead check of the solved step (tasks/collision.py): while some pair would end the step
+  /// under the safety distance, add its row linearised at q ⊕ v dt and solve again; ``extra`` counts the
+  /// rows added. A step still short after the last round, or out of extra rows, is infeasible.
+  int look_ahead(const Eigen::Map<const Vector>& q, double dt, int rows, int& iterations, bool& relaxed,
+                 int& extra) {
+    Collision& c = collision_;
+    int rounds = 0;
+    while (true) {
+      q_next_.noalias() = q + v_ * dt;
+      check_step(rows);
+      if (c.late.empty()) return kSolved;
+      c.filled.clear();
+      if (rounds < c.lookahead_rounds && extra < c.lookahead_rows)
+        lookahead_rows(dt, rows + extra, std::min<int>(c.late.size(), c.lookahead_rows - extra));
+      if (c.filled.empty()) {
+        reason_ = "the step would bring ";
+        for (std::size_t i = 0; i < c.late.size(); ++i) {
+          const pin::CollisionPair& pair = c.geometry_model.collisionPairs[c.row_pairs[c.late[i]]];
+          if (i) reason_ += ", ";
+          reason_ += c.geometry_model.geometryObjects[pair.first].name + "|" +
+                     c.geometry_model.geometryObjects[pair.second].name;
+        }
+        reason_ += " under the safety distance";
+        return kInfeasible;
+      }
+      for (int k : c.filled) c.lookahead_pairs[extra++] = c.row_pairs[k];
+      ++rounds;
+      rows_used_ = rows + extra;
+      const int status = solve_within_limits(q, dt, rows + extra, iterations, relaxed);
+      if (status != kSolved) return status;
+    }
+  }
+
+  /// Exact distances at q_next_ of the pairs behind the first ``rows`` rows; c.late = the rows whose pair
+  /// would be closer than min(d_s, d) − tolerance (tasks/collision.py check_step).
+  void check_step(int rows) {
+    Collision& c = collision_;
+    pin::forwardKinematics(model_, ahead_, q_next_);
+    pin::updateGeometryPlacements(model_, ahead_, c.geometry_model, *c.geometry_data);
+    c.late.clear();
+    for (int k = 0; k < rows; ++k) {
+      const coal::DistanceResult& result =
+          pin::computeDistance(c.geometry_model, *c.geometry_data, c.row_pairs[k]);
+      c.ahead_distances[k] = result.min_distance;
+      if (result.min_distance < std::min(c.safety, c.distances[k]) - c.lookahead_tolerance) {
+        wrench_lines(result, c.ahead_lines, k);
+        c.late.push_back(k);
+      }
+    }
+  }
+
+  /// Rows into G, h from ``start`` for the first ``count`` late rows, linearised at q_next_
+  /// (tasks/collision.py lookahead_rows): g v' ≤ g v + (d⁺ − d + ξ dt (d − d_s)/(d_i − d_s))/dt, of unit
+  /// norm; c.filled = the rows they are for (a pair no joint can move gets none).
+  void lookahead_rows(double dt, int start, int count) {
+    Collision& c = collision_;
+    pin::computeJointJacobians(model_, ahead_, q_next_);
+    for (int i = 0; i < count; ++i) {
+      const int k = c.late[i], p = c.row_pairs[k];
+      Eigen::RowVectorXd& row = row_;
+      row.noalias() = (c.ahead_lines[0].row(k) * ahead_.J).cwiseProduct(c.masks[0].row(p)) -
+                      (c.ahead_lines[1].row(k) * ahead_.J).cwiseProduct(c.masks[1].row(p));
+      const double norm = row.norm();
+      if (!(norm > c.min_row_norm)) continue;
+      const double distance = c.distances[k];
+      const double target = distance - c.rate * dt * (distance - c.safety);
+      const int at = start + static_cast<int>(c.filled.size());
+      h_[at] = (row.dot(v_) + (c.ahead_distances[k] - target) / dt) / norm;
+      G_.row(at) = row / norm;
+      c.filled.push_back(k);
+    }
   }
 
   void kinematics(const Eigen::Map<const Vector>& q) {
@@ -514,10 +635,7 @@ class IKKernel {
       const double distance = result.min_distance;
       c.lower_bounds[p] = distance;
       if (!(distance < c.influence)) continue;
-      const Vector3 n = result.normal;
-      const Vector3 a = result.nearest_points[0], b = result.nearest_points[1];
-      c.lines[0].row(count) << n.transpose(), a.cross(n).transpose();
-      c.lines[1].row(count) << n.transpose(), b.cross(n).transpose();
+      wrench_lines(result, c.lines, count);
       c.row_masks[0].row(count) = c.masks[0].row(p);
       c.row_masks[1].row(count) = c.masks[1].row(p);
       c.distances[count] = distance;
@@ -545,7 +663,7 @@ class IKKernel {
       G_.middleRows(kept, rows_used_ - kept).setZero();
       h_.segment(kept, rows_used_ - kept).setConstant(kInf);
     }
-    rows_used_ = kept;
+    rows_used_ = base_rows_ = kept;
     return kept;
   }
 
@@ -679,10 +797,10 @@ class IKKernel {
   }
 
   pin::Model model_;
-  pin::Data data_;
+  pin::Data data_, ahead_;  // kinematics at q, and at q ⊕ v dt for the look-ahead check
   int nv_ = 0;
   int n_rows_ = 0;
-  int rows_used_ = 0;
+  int rows_used_ = 0, base_rows_ = 0;  // rows in the QP, of which the damper rows at q
   double regularization_, eps_abs_;
   int warm_iterations_, cold_iterations_;
   double primal_infeasibility_, active_tolerance_;
@@ -696,7 +814,7 @@ class IKKernel {
   // Scratch of the per-cycle steps, sized once (no allocation in the loop).
   RowMatrix bounds_;
   Eigen::RowVectorXd box_lower_, box_upper_, row_;
-  Vector qp_lower_, qp_upper_;
+  Vector qp_lower_, qp_upper_, q_next_;
   std::unique_ptr<qp::dense::QP<double>> qp_box_, qp_rows_;
   Array v_out_, box_out_;
   std::string reason_;

@@ -4,7 +4,8 @@ Each cycle solves, over the joint velocity v (Δq = v dt),
 
     minimise   ½ vᵀ H v + (c/dt)ᵀ v        H = Σ_tasks (JᵀW²J + μ I) + ε I,  c = Σ_tasks α JᵀW²e
     subject to lower ≤ v ≤ upper          (joint velocity, position and acceleration limits: one box)
-               G v ≤ h                    (collision velocity dampers, up to ``max_rows`` rows)
+               G v ≤ h                    (collision velocity dampers: up to ``max_rows`` rows, and up to
+                                           LOOKAHEAD_ROWS more from the look-ahead check)
 
 (the tasks' objective in Δq, ½ΔqᵀHΔq + cᵀΔq, divided by dt²). The QP is built once and updated in
 place every cycle:
@@ -15,6 +16,10 @@ place every cycle:
   needs one iteration per cycle where 1e-9 needs two);
 - generic path (``qp_solver="daqp"``, ``"proxqp"``, ``"quadprog"``, …): the same matrices through
   ``qpsolvers.solve_problem``.
+
+A solved step is checked against the exact geometry at q ⊕ v dt before it is returned; a pair that
+would end it under the safety distance (one witness point does not see a corner turning in) gets a
+row linearised there and the QP is solved again (tasks/collision.py, "The look-ahead check").
 
 Soft limits (``AccelerationLimit``, ``soft = True``) yield first: if the QP is infeasible with them
 (a collision row or the position limit asks for more deceleration than a_max dt), it is solved
@@ -32,11 +37,12 @@ from enum import Enum
 from typing import Protocol
 
 import numpy as np
+import pinocchio as pin
 import qpsolvers
 from proxsuite import proxqp
 
 from robots.configuration import Configuration
-from tasks.collision import CollisionAvoidance
+from tasks.collision import LOOKAHEAD_ROUNDS, LOOKAHEAD_ROWS, CollisionAvoidance
 from tasks.task import Task, diagonal_view
 
 #: Iteration budget of the warm-started solve (it needs 1–10 when the step is feasible).
@@ -75,8 +81,8 @@ class IKInfo:
     on first access from a snapshot of the solution, the box and the rows — the joints at a velocity
     bound and the collision pairs (``"geom_a|geom_b"``) whose rows are active."""
 
-    __slots__ = ("iterations", "collision_rows", "min_distance", "fallback_reason", "relaxed", "_v", "_box",
-                 "_rows", "_pairs", "_names")  # fmt: skip
+    __slots__ = ("iterations", "collision_rows", "min_distance", "fallback_reason", "relaxed",
+                 "lookahead_rows", "_v", "_box", "_rows", "_pairs", "_names")  # fmt: skip
 
     def __init__(
         self,
@@ -90,12 +96,14 @@ class IKInfo:
         rows: np.ndarray | None = None,
         pairs: np.ndarray | None = None,
         names: tuple[str, ...] = (),
+        lookahead_rows: int = 0,
     ) -> None:
         self.iterations = iterations
         self.collision_rows = collision_rows
         self.min_distance = min_distance
         self.fallback_reason = fallback_reason
         self.relaxed = relaxed
+        self.lookahead_rows = lookahead_rows
         self._v, self._box = v, box  # solution and [lower; upper]
         self._rows = rows  # [G v; h] of the collision rows
         self._pairs, self._names = pairs, names
@@ -124,7 +132,8 @@ class IKInfo:
         return (
             f"IKInfo(iterations={self.iterations}, collision_rows={self.collision_rows}, "
             f"min_distance={self.min_distance:.4g}, active_joint_bounds={self.active_joint_bounds}, "
-            f"active_collision_pairs={self.active_collision_pairs}, relaxed={self.relaxed}, "
+            f"active_collision_pairs={self.active_collision_pairs}, lookahead_rows={self.lookahead_rows}, "
+            f"relaxed={self.relaxed}, "
             f"fallback_reason={self.fallback_reason!r})"
         )
 
@@ -176,7 +185,7 @@ class DifferentialIK:
         self.eps_abs = eps_abs
         n = model.nv
         self.nv = n
-        self.n_rows = collision.max_rows if collision is not None else 0
+        self.n_rows = collision.max_rows + LOOKAHEAD_ROWS if collision is not None else 0
 
         # Stacked weighted task rows: ½‖A Δq + b‖² summed over the tasks.
         offsets = np.cumsum([0] + [task.dim for task in self.tasks])
@@ -201,6 +210,7 @@ class DifferentialIK:
         self._Gv = np.empty(self.n_rows)
         self._row_low = np.empty((self.n_rows, n))
         self._row_high = np.empty((self.n_rows, n))
+        self._lookahead_pairs = np.empty(LOOKAHEAD_ROWS, dtype=np.intp)
 
         # Two QPs built once: with the collision rows, and box-only for the (usual) cycles with no pair
         # inside the influence distance, which so skip the rows' cost in every proxqp update.
@@ -269,21 +279,46 @@ class DifferentialIK:
         if rows and not math.isfinite(float(self._G[:rows].sum()) + float(self._h[:rows].sum())):
             return self._fallback(IKStatus.NON_FINITE, "a collision row is not finite", 0, rows)
 
-        relaxed = False
+        status, reason, iterations, relaxed = self._solve_within_limits(configuration, dt, rows, False)
+        extra = 0
+        if status is IKStatus.SOLVED and rows:
+            status, reason, iterations, relaxed, extra = self._look_ahead(
+                configuration, dt, rows, iterations, relaxed
+            )
+        rows += extra
+        if status is not IKStatus.SOLVED:
+            return self._fallback(status, reason, iterations, rows, relaxed, extra)
+
+        v = self._v
+        self._previous_velocity[:] = v
+        v = v.copy()
+        if rows:
+            pairs = self.collision.active_pairs
+            if extra:
+                pairs = np.concatenate([pairs, self._lookahead_pairs[:extra]])
+            info = IKInfo(
+                iterations, rows, float(self.collision.distances.min()), "", relaxed, v, self._box.copy(),
+                np.stack([self._Gv[:rows], self._h[:rows]]), pairs.copy(), self.collision.pair_names, extra,
+            )  # fmt: skip
+        else:
+            info = IKInfo(iterations, 0, math.inf, "", relaxed, v, self._box.copy())
+        return IKResult(v, IKStatus.SOLVED, info)
+
+    def _solve_within_limits(
+        self, configuration: Configuration, dt: float, rows: int, relaxed: bool
+    ) -> tuple[IKStatus, str, int, bool]:
+        """Solve the QP with the first ``rows`` collision rows: ``(status, reason, iterations, relaxed)``.
+        The soft limits yield (``relaxed``) when a row cannot be met in the box or the QP fails with
+        them; a solution is clipped into the box and checked against the rows (``Gv`` holds G v)."""
         soft = len(self._hard_limits) < len(self.limits)
         if rows and self._rows_unreachable(rows):
             # Some row cannot be met anywhere in the box: drop the soft limits, or stop if that is not enough.
-            if soft:
+            if soft and not relaxed:
                 self._intersect_boxes(configuration, dt, self._hard_limits)
                 relaxed = True
             if not soft or self._rows_unreachable(rows):
-                return self._fallback(
-                    IKStatus.INFEASIBLE,
-                    "a collision row cannot be met within the velocity box",
-                    0,
-                    rows,
-                    relaxed,
-                )
+                reason = "a collision row cannot be met within the velocity box"
+                return IKStatus.INFEASIBLE, reason, 0, relaxed
         status, reason, iterations = self._solve_qp(rows)
         if status in _RETRY and soft and not relaxed:
             # Soft limits (acceleration) yield to the hard ones and the collision rows: solve again without.
@@ -292,7 +327,7 @@ class DifferentialIK:
             iterations += more
             relaxed = True
         if status is not IKStatus.SOLVED:
-            return self._fallback(status, reason, iterations, rows, relaxed)
+            return status, reason, iterations, relaxed
 
         v = self._v
         np.minimum(v, self._upper, out=v)  # remove sub-tolerance overshoot of the box
@@ -302,22 +337,45 @@ class DifferentialIK:
             np.dot(self._G[:rows], v, out=Gv)
             worst = float((Gv - self._h[:rows]).max())
             if worst > ACTIVE_TOLERANCE * (1.0 + float(np.abs(self._h[:rows]).max())):
-                return self._fallback(
-                    IKStatus.SOLVER_FAILED,
-                    f"solution violates a collision row by {worst:.3g}",
-                    iterations,
-                    rows,
+                reason = f"solution violates a collision row by {worst:.3g}"
+                return IKStatus.SOLVER_FAILED, reason, iterations, relaxed
+        return IKStatus.SOLVED, "", iterations, relaxed
+
+    def _look_ahead(
+        self, configuration: Configuration, dt: float, rows: int, iterations: int, relaxed: bool
+    ) -> tuple[IKStatus, str, int, bool, int]:
+        """The look-ahead check of the solved step (tasks/collision.py): while some pair would end the
+        step under the safety distance, add its row linearised at q ⊕ v dt and solve again. Returns
+        ``(status, reason, iterations, relaxed, extra rows)``; a step still short after
+        ``LOOKAHEAD_ROUNDS`` rounds, or out of extra rows, is INFEASIBLE."""
+        collision = self.collision
+        q = configuration.q
+        extra = rounds = 0
+        while True:
+            q_next = pin.integrate(self.model, q, self._v * dt)
+            late = collision.check_step(q_next)
+            if not late:
+                return IKStatus.SOLVED, "", iterations, relaxed, extra
+            filled: list[int] = []
+            if rounds < LOOKAHEAD_ROUNDS and extra < LOOKAHEAD_ROWS:
+                start = rows + extra
+                filled = collision.lookahead_rows(
+                    q_next, self._v, dt, late[: LOOKAHEAD_ROWS - extra], self._G[start:], self._h[start:]
                 )
-        self._previous_velocity[:] = v
-        v = v.copy()
-        if rows:
-            info = IKInfo(
-                iterations, rows, float(self.collision.distances.min()), "", relaxed, v, self._box.copy(),
-                np.stack([Gv, self._h[:rows]]), self.collision.active_pairs.copy(), self.collision.pair_names,
-            )  # fmt: skip
-        else:
-            info = IKInfo(iterations, 0, math.inf, "", relaxed, v, self._box.copy())
-        return IKResult(v, IKStatus.SOLVED, info)
+            if not filled:
+                names = ", ".join(collision.pair_names[collision.active_pairs[k]] for k in late)
+                reason = f"the step would bring {names} under the safety distance"
+                return IKStatus.INFEASIBLE, reason, iterations, relaxed, extra
+            self._lookahead_pairs[extra : extra + len(filled)] = collision.active_pairs[filled]
+            extra += len(filled)
+            rounds += 1
+            self._rows_used = rows + extra
+            status, reason, more, relaxed = self._solve_within_limits(
+                configuration, dt, rows + extra, relaxed
+            )
+            iterations += more
+            if status is not IKStatus.SOLVED:
+                return status, reason, iterations, relaxed, extra
 
     def _build_objective(self, configuration: Configuration, dt: float) -> bool:
         """H = AᵀA + (Σμ + ε) I and g = Aᵀb / dt from the stacked task rows; False if not finite."""
@@ -443,11 +501,11 @@ class DifferentialIK:
         return IKStatus.SOLVED, "", 0
 
     def _fallback(
-        self, status: IKStatus, reason: str, iterations: int, rows: int, relaxed: bool = False
+        self, status: IKStatus, reason: str, iterations: int, rows: int, relaxed: bool = False, extra: int = 0
     ) -> IKResult:
         """The safe answer: do not move (v = 0); the next step starts from rest."""
         self._previous_velocity[:] = 0.0
-        info = IKInfo(iterations, rows, self._min_distance(rows), reason, relaxed)
+        info = IKInfo(iterations, rows, self._min_distance(rows), reason, relaxed, lookahead_rows=extra)
         return IKResult(np.zeros(self.nv), status, info)
 
     def _min_distance(self, rows: int) -> float:

@@ -5,8 +5,9 @@
 1e-9 rad/s, with the same statuses and fallbacks), but one ``solve`` is one call into
 ``wbc._ik_kernel`` (wbc/_ik_kernel.cpp): forward kinematics and Jacobians (Pinocchio), distances and
 witness points (coal), the stacked task rows, the velocity box, the damper rows and the warm-started
-proxqp solve, all without returning to Python. It reads ``configuration.q`` only: the kernel runs its
-own kinematics, so the configuration need not be updated for it.
+proxqp solve and the look-ahead check of the step, all without returning to Python. It reads
+``configuration.q`` only: the kernel runs its own kinematics, so the configuration need not be
+updated for it.
 
 It covers the built-in parts — ``FrameTask``, ``PositionTask``, ``OrientationTask``, ``PostureTask``,
 ``DampingTask``; ``VelocityLimit``, ``ConfigurationLimit``, ``AccelerationLimit``; ``CollisionAvoidance``
@@ -24,7 +25,14 @@ import numpy as np
 import pinocchio as pin  # noqa: F401 — loads the Pinocchio and coal libraries the kernel links
 
 from robots.configuration import Configuration
-from tasks.collision import GJK_TOLERANCE, MIN_ROW_NORM, CollisionAvoidance
+from tasks.collision import (
+    GJK_TOLERANCE,
+    LOOKAHEAD_ROUNDS,
+    LOOKAHEAD_ROWS,
+    LOOKAHEAD_TOLERANCE,
+    MIN_ROW_NORM,
+    CollisionAvoidance,
+)
 from tasks.frame_task import FrameTask, OrientationTask, PositionTask
 from tasks.limits import AccelerationLimit, ConfigurationLimit, VelocityLimit
 from tasks.posture_task import DampingTask, PostureTask
@@ -72,8 +80,10 @@ class _KernelInfo(IKInfo):
 
     __slots__ = ("_joint_mask", "_active_pairs")
 
-    def __init__(self, iterations: int, rows: int, min_distance: float, reason: str, relaxed: bool) -> None:
-        super().__init__(iterations, rows, min_distance, reason, relaxed)
+    def __init__(
+        self, iterations: int, rows: int, min_distance: float, reason: str, relaxed: bool, lookahead_rows: int
+    ) -> None:
+        super().__init__(iterations, rows, min_distance, reason, relaxed, lookahead_rows=lookahead_rows)
         self._joint_mask = 0
         self._active_pairs: tuple[str, ...] = ()
 
@@ -107,7 +117,7 @@ class NativeIK:
         self.limits = tuple(limits)
         self.collision = collision
         self.nv = model.nv
-        self.n_rows = collision.max_rows if collision is not None else 0
+        self.n_rows = collision.max_rows + LOOKAHEAD_ROWS if collision is not None else 0
         kernel = _ik_kernel.IKKernel(
             model.saveToString(), regularization, eps_abs, WARM_ITERATIONS, COLD_ITERATIONS,
             PRIMAL_INFEASIBILITY, ACTIVE_TOLERANCE,
@@ -159,7 +169,7 @@ class NativeIK:
         kernel.set_collision(
             list(collision.pairs), masks[0], masks[1], collision._approach, collision.safety_distance,
             collision.influence_distance, collision.approach_speed, collision.max_rows, GJK_TOLERANCE,
-            MIN_ROW_NORM,
+            MIN_ROW_NORM, LOOKAHEAD_ROUNDS, LOOKAHEAD_ROWS, LOOKAHEAD_TOLERANCE,
         )  # fmt: skip
 
     @property
@@ -194,13 +204,13 @@ class NativeIK:
         """The joint velocity for the next ``dt`` seconds from ``configuration.q``."""
         check_dt(dt)
         self._prepare(configuration)
-        status, iterations, rows, min_distance, relaxed, joints, active_rows = self._kernel.solve(
+        status, iterations, rows, min_distance, relaxed, extra, joints, active_rows = self._kernel.solve(
             configuration.q, dt
         )
         if status:
-            info = _KernelInfo(iterations, rows, min_distance, self._kernel.fallback_reason, relaxed)
+            info = _KernelInfo(iterations, rows, min_distance, self._kernel.fallback_reason, relaxed, extra)
             return IKResult(np.zeros(self.nv), _STATUSES[status], info)
-        info = _KernelInfo(iterations, rows, min_distance, "", relaxed)
+        info = _KernelInfo(iterations, rows, min_distance, "", relaxed, extra)
         info._joint_mask = joints
         if active_rows:
             pairs = self._kernel.row_pairs()
