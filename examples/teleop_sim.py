@@ -14,7 +14,8 @@ from sim.touch_sim import SimulatedTouch
 from sim.world import MujocoWorld, Table
 from wbc.controller import TeleopController
 from wbc.link import UdpLink
-from wbc.session import MasterStation, SlaveStation, controller_settings, table_obstacle
+from wbc.master_station import MasterStation
+from wbc.session import SlaveStation, controller_settings, table_obstacle
 
 scenario = load_scenario(None)  # the packaged default: reach, trace, press, re-clutch
 robot = load_robot("a2085")

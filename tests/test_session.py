@@ -16,7 +16,9 @@ import numpy as np
 import pytest
 
 from robots.touch import MAX_FORCE
+from sim.network import NetworkConfig
 from sim.scenario import Scenario
+from wbc.master_station import MasterJob, MasterProcess, MasterRecord
 from wbc.session import run_sim
 
 TELEOP = [sys.executable, "-m", "wbc.cli"]
@@ -166,7 +168,8 @@ def test_watchdog_trips_and_the_arm_comes_to_rest(tmp_path):
     from sim.world import MujocoWorld
     from wbc.controller import TeleopController
     from wbc.link import UdpLink
-    from wbc.session import MasterStation, SlaveStation, controller_settings
+    from wbc.master_station import MasterStation
+    from wbc.session import SlaveStation, controller_settings
 
     scenario = _scenario(FREE, obstacles=())
     robot = load_robot()
@@ -272,3 +275,33 @@ def test_paced_run_records_each_loop_iteration(tmp_path):
     assert run.metrics["deadline_misses"] == int(np.count_nonzero(loop > 1000.0))
     assert run.metrics["loop_max_us"] == pytest.approx(loop.max())
     assert run.metrics["loop_stalls"] == int(np.count_nonzero(loop > 2000.0))
+
+
+def test_paced_run_feels_the_press_through_the_master_process():
+    """Paced, the simulated Touch runs in its own process: its rendered force comes back with the run,
+    follows the contact force, and its counters reach the metrics."""
+    run = run_sim(_scenario(PRESS), None, fast=False, progress=False)
+    metrics = run.metrics
+    assert run.signals["master_force"].shape == (6800, 3)
+    assert metrics["max_contact_force_n"] > 3.0
+    assert 0.05 < metrics["max_master_force_n"] <= MAX_FORCE + 1e-9
+    assert metrics["force_reflection_rms_error_n"] < 0.6
+    assert metrics["packets_received"] >= 6700 and metrics["packets_rejected"] == 0
+    assert metrics["watchdog_trips"] == 0 and metrics["master_late_cycles"] >= 0
+
+
+def test_master_record_is_sampled_and_held_at_the_slave_cycles():
+    """The slave's cycle starting at s seconds sees the newest master cycle begun by then: ⌊s/dt⌋."""
+    rows = np.arange(5.0)
+    record = MasterRecord(1e-3, np.c_[rows, rows, rows], -np.c_[rows, rows, rows], 10 * rows, 0, 0, {})
+    seen = record.at(np.array([-1e-4, 0.0, 0.00099, 0.0031, 0.5]))
+    np.testing.assert_array_equal(seen["master_force"][:, 0], [0, 0, 0, 3, 4])
+    np.testing.assert_array_equal(seen["master_command"][:, 1], [0, 0, 0, -3, -4])
+    np.testing.assert_array_equal(seen["po_energy"][:, 0], [0, 0, 0, 30, 40])
+
+
+def test_a_master_process_that_fails_is_a_clear_error():
+    """A job the simulated Touch refuses (no waypoints) ends the child; the parent raises its error."""
+    job = MasterJob((), ("127.0.0.1", _free_port()), 1e-3, True, NetworkConfig(), 0.05, 10)
+    with pytest.raises(RuntimeError, match="(?s)the master process failed.*at least one waypoint"):
+        MasterProcess(job)

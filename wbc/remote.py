@@ -25,8 +25,9 @@ from sim.touch_sim import SimulatedTouch
 from sim.world import MujocoWorld, Table
 from wbc.controller import TeleopController
 from wbc.link import AgeCheck, UdpLink
+from wbc.master_station import MasterStation
 from wbc.pacing import RateKeeper
-from wbc.session import MasterStation, SlaveStation, controller_settings, table_obstacle
+from wbc.session import SlaveStation, controller_settings, table_obstacle
 
 
 class _Stop:

@@ -1,20 +1,21 @@
 """The teleoperation session: the master station, the slave station, and the loop that owns the clock.
 
-- :class:`MasterStation` — device → link; feedback force → passivity layer → device.
 - :class:`SlaveStation` — link → :class:`~wbc.controller.TeleopController` → backend; force → link.
-- :func:`run_sim` — both stations in one loop over real loopback UDP, the simulated Touch and the
-  MuJoCo arm, paced in real time at the control rate (or unpaced with ``fast``); records every
-  signal and writes metrics, plots and the MCAP log.
+- :func:`run_sim` — the simulated Touch's :class:`~wbc.master_station.MasterStation` and the slave
+  station over real loopback UDP, the MuJoCo arm; records every signal and writes metrics, plots and
+  the MCAP log.
 
-The loop is the only thing that sleeps. In paced runs every clock is ``time.monotonic``; in fast
-runs the links, watchdog and impairments all read the simulated time, so a run means the same
-whichever way it was paced.
+Paced (the default), the session runs as the hardware would: in real time at the control rate, the
+master in a process of its own (:class:`~wbc.master_station.MasterProcess`, as the Touch's servo
+loop is on the hardware), the slave spinning through its periods in this one, every clock
+``time.monotonic``; ``loop_us`` and the deadline misses are then the slave's alone. ``fast`` runs
+both stations in one unpaced loop on the simulated time (links, watchdog and impairments all read
+it), so such a run is reproducible.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from collections.abc import Callable
@@ -23,10 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from retarget.passivity import PassivityController
 from robots import a2085
 from robots.finite import all_finite
-from robots.interfaces import Backend, MasterDevice, MasterSample
+from robots.interfaces import Backend
 from robots.model import RobotModel, load_robot
 from robots.obstacles import Obstacle
 from sim.network import ImpairedLink, NetworkConfig
@@ -36,6 +36,7 @@ from sim.world import MujocoWorld, Table
 from wbc.clearance import SelfClearance
 from wbc.controller import Mode, TeleopController
 from wbc.link import UdpLink
+from wbc.master_station import MasterJob, MasterProcess, MasterRecord, MasterStation
 from wbc.metrics import compute_metrics
 from wbc.pacing import RateKeeper
 from wbc.packets import SlaveFeedback, Status
@@ -48,58 +49,14 @@ from wbc.settings import ControllerSettings
 #: many cycles (100 Hz at 1 kHz), which at the arm's tool speeds (< 0.5 m/s) misses < 5 mm of approach.
 #: The two are taken half a period apart, so their costs never fall into the same cycle.
 CLEARANCE_EVERY = 10
-#: The master stops rendering a force that has not been refreshed for this long (s).
-FORCE_TIMEOUT_S = 0.02
+#: A paced run's cycle 0 starts this long after the master process is told to go (s), so both are ready.
+START_DELAY_S = 0.05
 # The status bits as plain ints: combining IntFlag members costs microseconds per cycle.
 _ENGAGED, _WATCHDOG_TRIPPED, _FORCE_FEEDBACK = (
     int(Status.ENGAGED),
     int(Status.WATCHDOG_TRIPPED),
     int(Status.FORCE_FEEDBACK),
 )
-
-
-class MasterStation:
-    """The master's side of one cycle: send the newest stylus sample, render the newest force."""
-
-    def __init__(
-        self,
-        device: MasterDevice,
-        link: UdpLink | ImpairedLink,
-        dt: float,
-        passivity: bool = True,
-        advance: Callable[[float], object] | None = None,
-    ) -> None:
-        """``advance(dt)`` steps a simulated device (None for a real one, whose servo loop is its own)."""
-        self.device = device
-        self.link = link
-        self.dt = dt
-        self.advance = advance
-        self.passivity = PassivityController(dt, enabled=passivity)
-        self.command = np.zeros(3)
-        self.rendered = np.zeros(3)
-        self._at_rest = np.zeros(3)  # the device velocity while no sample has been read
-        self.sample: MasterSample | None = None
-        self.send_errors = 0
-        self._force_time = -math.inf
-
-    def tick(self, now: float) -> None:
-        if self.advance is not None:
-            self.advance(self.dt)
-        self.sample = self.device.read()
-        if self.sample is not None:
-            try:
-                self.link.send(self.sample)
-            except ValueError:
-                self.send_errors += 1
-        feedback = self.link.poll()
-        if feedback is not None:
-            self.command[:] = feedback.force
-            self._force_time = now
-        elif now - self._force_time > FORCE_TIMEOUT_S:
-            self.command[:] = 0.0
-        velocity = self.sample.velocity if self.sample is not None else self._at_rest
-        self.rendered[:] = self.passivity.update(self.command, velocity)
-        self.device.write_force(self.rendered)
 
 
 class SlaveStation:
@@ -177,7 +134,7 @@ class SimRun:
 def _bind_signals(
     recorder: Recorder,
     slave: SlaveStation,
-    master: MasterStation,
+    master: MasterStation | None,
     world: MujocoWorld,
     clearance: SelfClearance,
     obstacle_distance: np.ndarray,
@@ -203,13 +160,14 @@ def _bind_signals(
     recorder.bind("ik_ok", out.flags[2:3])
     recorder.bind("wrench", out.wrench)
     recorder.bind("contact_force", world.contact_wrench()[:3])
-    recorder.bind("master_force", master.rendered)
-    recorder.bind("master_command", master.command)
     recorder.bind("obstacle_distance", obstacle_distance)
     recorder.bind("self_distance", clearance.value)
     recorder.bind("cycle_us", out.compute_us)
     recorder.bind("stage_us", out.stage_us)
-    recorder.bind_scalar("po_energy", lambda: master.passivity.energy)
+    if master is not None:  # else the master process records its own (MasterRecord.at)
+        recorder.bind("master_force", master.rendered)
+        recorder.bind("master_command", master.command)
+        recorder.bind_scalar("po_energy", lambda: master.passivity.energy)
 
 
 def run_sim(
@@ -236,27 +194,48 @@ def run_sim(
     net = NetworkConfig(delay_ms=network.delay_ms, jitter_ms=network.jitter_ms, loss=network.loss)
     max_age = 0.05 + 1e-3 * (network.delay_ms + 3.0 * network.jitter_ms)
     slave_end = UdpLink.slave_end(clock=clock, max_age=max_age)
-    master_end = UdpLink.master_end(slave_end.address, clock=clock, max_age=max_age)
-    touch = SimulatedTouch(scenario.master.waypoints)
-    master = MasterStation(touch, ImpairedLink(master_end, net), dt, settings.passivity, advance=touch.step)
     slave = SlaveStation(controller, world, ImpairedLink(slave_end, net), advance=world.step)
-
     n_cycles = int(round(scenario.duration / dt))
+    master: MasterStation | None = None
+    master_process: MasterProcess | None = None
+    if fast:
+        touch = SimulatedTouch(scenario.master.waypoints)
+        master_end = UdpLink.master_end(slave_end.address, clock=clock, max_age=max_age)
+        master_link = ImpairedLink(master_end, net)
+        master = MasterStation(touch, master_link, dt, settings.passivity, advance=touch.step)
+    else:
+        capacity = 2 * n_cycles + 1000  # the slave's loop lags the master's clock by its deadline misses
+        waypoints = tuple(scenario.master.waypoints)
+        job = MasterJob(waypoints, slave_end.address, dt, settings.passivity, net, max_age, capacity)
+        master_process = MasterProcess(job)
+
     recorder = Recorder(n_cycles)
     clearance = SelfClearance(robot)
     keep_out = [i for i, o in enumerate(scenario.obstacles) if not o.contact]
     obstacle_distance = np.full(1, np.nan)
     _bind_signals(recorder, slave, master, world, clearance, obstacle_distance, sim_time)
+    elapsed = np.zeros(n_cycles)  # paced: each cycle's start, s after cycle 0's
 
     bar = _progress(n_cycles, progress)
-    pacer = RateKeeper(dt) if not fast else None
+    pacer = None
     start = clock()
+    record: MasterRecord | None = None
     try:
+        if master_process is not None:
+            start = clock() + START_DELAY_S
+            master_process.start(start)
+            while clock() < start:
+                pass
+            pacer = RateKeeper(dt)
         for k in range(n_cycles):
             sim_time[0] = k * dt
-            now = clock() if not fast else sim_time[0]
-            master.tick(now)
-            slave.tick(now)
+            if master is not None:
+                master.tick(sim_time[0])
+                slave.tick(sim_time[0])
+            else:
+                now = clock()
+                elapsed[k] = now - start
+                slave.tick(now)
             phase = k % CLEARANCE_EVERY
             if phase == 0:
                 clearance.update(world.state.q)
@@ -268,16 +247,23 @@ def run_sim(
                 bar.update(100)
             if pacer is not None:
                 pacer.wait()
+        if master_process is not None:
+            record = master_process.stop()
     finally:
         if bar is not None:
             bar.close()
         wall = clock() - start
-        touch.close()
-        master.link.close()
+        if master is not None:
+            master.device.close()
+            master.link.close()
+        if master_process is not None:
+            master_process.close()
         slave.link.close()
         world.close()
 
     signals = recorder.series()
+    if record is not None:
+        signals.update(record.at(elapsed[: len(signals["t"])]))
     if pacer is not None and len(pacer.work_s) == len(signals["t"]):
         signals["loop_us"] = 1e6 * np.asarray(pacer.work_s)[:, None]  # each iteration's whole work
     metrics = compute_metrics(
@@ -289,9 +275,14 @@ def run_sim(
         controller.force.peak_force,
     )
     counters = slave_end.counters
+    if record is not None:
+        activations, master_late = record.passivity_activations, record.late_cycles
+    else:
+        activations, master_late = master.passivity.counters.activations, 0
     metrics.update(
         deadline_misses=pacer.misses if pacer is not None else 0,
         **(loop_statistics(signals["loop_us"][:, 0], dt) if "loop_us" in signals else {}),
+        master_late_cycles=master_late,
         paced=not fast,
         wall_time_s=wall if not fast else None,
         packets_received=counters.received,
@@ -301,7 +292,7 @@ def run_sim(
         ik_fallbacks=controller.counters.ik_fallbacks,
         smoother_errors=controller.counters.smoother_errors,
         retarget_rejections=controller.retargeter.counters.rejected,
-        passivity_activations=master.passivity.counters.activations,
+        passivity_activations=activations,
         min_passivity_energy_j=float(np.min(signals["po_energy"])) if len(signals["t"]) else 0.0,
     )
     run = SimRun(metrics, signals)

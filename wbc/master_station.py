@@ -1,0 +1,228 @@
+"""The master's side of a session: :class:`MasterStation` (device → link; feedback force → passivity
+layer → device) and :class:`MasterProcess`, which runs a simulated Touch's station in a process of
+its own.
+
+Why a process. With the hardware, the Touch's servo loop (OpenHaptics' scheduler, on the master PC)
+and the arm's controller never share a core. A paced simulated session that runs both in one loop
+charges the operator's simulation (script, hand model, the master's end of the link: ~110 µs a
+cycle here) to the controller's deadline. In its own process the master paces itself by sleeping, on
+the other core, and the slave's loop meets its deadline alone. The master keeps an absolute
+schedule: its cycle k starts at t₀ + k·dt, and a late cycle is caught up at once, not dropped. The
+simulated hand therefore stays on the wall clock, as a person's hand would.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import subprocess
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+
+import numpy as np
+
+from retarget.passivity import PassivityController
+from robots.interfaces import MasterDevice, MasterSample
+from sim.network import ImpairedLink, NetworkConfig
+from sim.touch_sim import SimulatedTouch, Waypoint
+from wbc.link import UdpLink
+
+#: The master stops rendering a force that has not been refreshed for this long (s).
+FORCE_TIMEOUT_S = 0.02
+#: How long the master process may take to start (spawn, imports, socket) before it counts as failed (s).
+START_TIMEOUT_S = 60.0
+
+
+class MasterStation:
+    """The master's side of one cycle: send the newest stylus sample, render the newest force."""
+
+    def __init__(
+        self,
+        device: MasterDevice,
+        link: UdpLink | ImpairedLink,
+        dt: float,
+        passivity: bool = True,
+        advance: Callable[[float], object] | None = None,
+    ) -> None:
+        """``advance(dt)`` steps a simulated device (None for a real one, whose servo loop is its own)."""
+        self.device = device
+        self.link = link
+        self.dt = dt
+        self.advance = advance
+        self.passivity = PassivityController(dt, enabled=passivity)
+        self.command = np.zeros(3)
+        self.rendered = np.zeros(3)
+        self._at_rest = np.zeros(3)  # the device velocity while no sample has been read
+        self.sample: MasterSample | None = None
+        self.send_errors = 0
+        self._force_time = -math.inf
+
+    def tick(self, now: float) -> None:
+        if self.advance is not None:
+            self.advance(self.dt)
+        self.sample = self.device.read()
+        if self.sample is not None:
+            try:
+                self.link.send(self.sample)
+            except ValueError:
+                self.send_errors += 1
+        feedback = self.link.poll()
+        if feedback is not None:
+            self.command[:] = feedback.force
+            self._force_time = now
+        elif now - self._force_time > FORCE_TIMEOUT_S:
+            self.command[:] = 0.0
+        velocity = self.sample.velocity if self.sample is not None else self._at_rest
+        self.rendered[:] = self.passivity.update(self.command, velocity)
+        self.device.write_force(self.rendered)
+
+
+@dataclass(frozen=True)
+class MasterJob:
+    """What the master process needs: the operator script, the slave's address, the control period,
+    whether the passivity controller acts, the link's impairments and packet age limit, and the most
+    cycles it may run (it runs until stopped; the slave's loop, which does not catch up after a
+    deadline miss, ends a little after its nominal duration)."""
+
+    waypoints: tuple[Waypoint, ...]
+    peer: tuple[str, int]
+    dt: float
+    passivity: bool
+    network: NetworkConfig
+    max_age: float
+    cycles: int
+
+
+@dataclass
+class MasterRecord:
+    """What the master process did, one row per cycle k (started at t₀ + k·dt, period ``dt``): the force
+    it rendered and the one commanded (N), the passivity observer's energy (J); how many cycles started
+    more than a period late, the passivity controller's activations and the master end's packet
+    counters."""
+
+    dt: float
+    rendered: np.ndarray
+    command: np.ndarray
+    energy: np.ndarray
+    late_cycles: int
+    passivity_activations: int
+    link: dict
+
+    def at(self, elapsed: np.ndarray) -> dict[str, np.ndarray]:
+        """The master's signals as the slave saw them: at each slave cycle's start (s after t₀), the
+        newest master cycle begun by then (sample and hold)."""
+        index = np.clip(np.floor(elapsed / self.dt).astype(int), 0, len(self.energy) - 1)
+        return {
+            "master_force": self.rendered[index],
+            "master_command": self.command[index],
+            "po_energy": self.energy[index, None],
+        }
+
+
+class MasterProcess:
+    """A simulated Touch's :class:`MasterStation` in a child process (module docstring).
+
+    Construction starts the process and returns once its link is open; :meth:`start` gives it the
+    time t₀ (``time.monotonic``) of cycle 0; :meth:`stop` ends it after its current cycle and returns
+    the :class:`MasterRecord`. A failure in the child is raised here as a RuntimeError with its
+    traceback.
+    """
+
+    def __init__(self, job: MasterJob) -> None:
+        # A fresh interpreter (``python -m wbc.master_station``), not a fork of one holding MuJoCo and EGL,
+        # nor multiprocessing's spawn, which re-runs the caller's main script; it talks over a socket pair.
+        ours, theirs = socket.socketpair()
+        with theirs:
+            command = [sys.executable, "-m", "wbc.master_station", str(theirs.fileno())]
+            self._process = subprocess.Popen(command, pass_fds=(theirs.fileno(),))
+        self._connection = Connection(ours.detach())
+        self._connection.send(job)
+        self._expect("ready", START_TIMEOUT_S)
+
+    def start(self, t0: float) -> None:
+        self._connection.send(t0)
+
+    def stop(self) -> MasterRecord:
+        self._connection.send(None)
+        record = self._expect("record", START_TIMEOUT_S)
+        self._process.wait(timeout=5.0)
+        return record
+
+    def close(self) -> None:
+        """Stop the child if it still runs (idempotent)."""
+        if self._process.poll() is None:
+            self._process.terminate()
+            self._process.wait(timeout=5.0)
+        self._connection.close()
+
+    def _expect(self, what: str, timeout: float):
+        try:
+            if not self._connection.poll(timeout):
+                raise RuntimeError(f"the master process sent no {what} within {timeout:.0f} s")
+            kind, payload = self._connection.recv()
+        except (EOFError, OSError) as error:
+            self.close()
+            raise RuntimeError(f"the master process ended before sending its {what} ({error!r})") from error
+        except RuntimeError:
+            self.close()
+            raise
+        if kind == "error":
+            self.close()
+            raise RuntimeError(f"the master process failed:\n{payload}")
+        return payload
+
+
+def _serve(job: MasterJob, connection: Connection) -> None:
+    """The child: open the link, report ready, wait for t₀, run cycles on the absolute schedule
+    t₀ + k·dt (sleeping until each) until told to stop or ``job.cycles`` are done, send back the
+    record."""
+    try:
+        touch = SimulatedTouch(job.waypoints)
+        link = ImpairedLink(UdpLink.master_end(job.peer, max_age=job.max_age), job.network)
+        station = MasterStation(touch, link, job.dt, job.passivity, advance=touch.step)
+        rendered, command = np.zeros((job.cycles, 3)), np.zeros((job.cycles, 3))
+        energy = np.zeros(job.cycles)
+        connection.send(("ready", None))
+        t0 = connection.recv()
+        late = 0
+        clock, dt = time.monotonic, job.dt
+        cycles = job.cycles
+        for k in range(job.cycles):
+            if connection.poll():
+                cycles = k
+                break
+            due = t0 + k * dt
+            now = clock()
+            if now < due:
+                time.sleep(due - now)
+                now = clock()
+            elif now > due + dt:
+                late += 1
+            station.tick(now)
+            rendered[k] = station.rendered
+            command[k] = station.command
+            energy[k] = station.passivity.energy
+        touch.close()
+        link.close()
+        activations = station.passivity.counters.activations
+        if cycles == job.cycles:
+            connection.recv()  # the stop
+        counters = link.counters.as_dict()
+        signals = rendered[:cycles], command[:cycles], energy[:cycles]
+        record = MasterRecord(dt, *signals, late, activations, counters)
+        connection.send(("record", record))
+    except BaseException:  # noqa: BLE001 — whatever stops the child is reported to the parent
+        connection.send(("error", traceback.format_exc()))
+    finally:
+        connection.close()
+
+
+if __name__ == "__main__":  # the child of MasterProcess: its end of the socket pair is argv[1]
+    from wbc import master_station  # the package's classes, not __main__'s, so the parent can unpickle them
+
+    channel = Connection(int(sys.argv[1]))
+    master_station._serve(channel.recv(), channel)
