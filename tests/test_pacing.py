@@ -1,10 +1,12 @@
 """The loop's pacer on a scripted clock: periods start on schedule, overruns are counted as deadline
-misses and restart the schedule instead of bursting to catch up."""
+misses and restart the schedule instead of bursting to catch up; the machine-floor loop on the
+real clock."""
 
 from __future__ import annotations
 
 import pytest
 
+from wbc.machine_floor import run_floor, steal_seconds
 from wbc.pacing import RateKeeper
 
 
@@ -44,3 +46,23 @@ def test_periods_start_on_schedule_and_overruns_are_counted() -> None:
 def test_period_must_be_positive() -> None:
     with pytest.raises(ValueError, match="period must be positive"):
         RateKeeper(0.0)
+
+
+def test_the_machine_floor_loop_counts_what_the_machine_costs_it() -> None:
+    """The busy loop runs its cycles on the real clock: each spins its work (so its p99 is at least
+    that), and its misses and stalls are consistent (a stall is a miss; at most one per cycle)."""
+    floor = run_floor(0.3, 200e-6)
+    assert floor.cycles == 300
+    assert floor.work_p99_us >= 200.0
+    assert 0 <= floor.stalls <= floor.deadline_misses <= floor.cycles
+    assert floor.steal_s is None or floor.steal_s >= 0.0
+    with pytest.raises(ValueError, match="work_s"):
+        run_floor(0.1, 2e-3)
+
+
+def test_steal_time_is_read_from_the_kernel() -> None:
+    """On Linux the hypervisor's steal time is a non-decreasing count of seconds."""
+    first = steal_seconds()
+    if first is None:
+        pytest.skip("this kernel does not report steal time")
+    assert first >= 0.0 and steal_seconds() >= first

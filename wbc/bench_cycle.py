@@ -1,6 +1,7 @@
 """``teleop bench cycle``: the whole control cycle (retarget + IK + ruckig + torque layer + force
 reflection) timed inside a real-time paced session of the default scenario, per stage, with the
-achieved loop rate and the deadline misses.
+achieved loop rate and the deadline misses; then, for the same time, the machine's own floor: a
+loop paced the same way that only spins for the session's median work (wbc/machine_floor.py).
 
 Run as ``teleop bench cycle [--seconds 10] [--json FILE]`` or ``python -m wbc.bench_cycle``.
 """
@@ -17,6 +18,7 @@ import numpy as np
 
 from sim.scenario import load_scenario
 from wbc.controller import STAGES
+from wbc.machine_floor import run_floor, steal_seconds, steal_since
 from wbc.session import run_sim
 
 
@@ -29,6 +31,10 @@ def _row(name: str, values: np.ndarray) -> dict[str, float | str]:
     }
 
 
+def _seconds(value: float | None) -> str:
+    return "unknown" if value is None else f"{value:.2f} s"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="teleop bench cycle", description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="paced run length (default 10 s)")
@@ -38,7 +44,9 @@ def main(argv: list[str] | None = None) -> int:
 
     scenario = load_scenario(args.scenario)
     scenario = dataclasses.replace(scenario, duration=args.seconds)
+    steal_before = steal_seconds()
     run = run_sim(scenario, None, fast=False, progress=True)
+    session_steal = steal_since(steal_before)
     stages = run.signals["stage_us"]
     rows = [_row(name, stages[:, i]) for i, name in enumerate(STAGES)]
     rows.append(_row("cycle (all stages)", run.signals["cycle_us"][:, 0]))
@@ -49,14 +57,31 @@ def main(argv: list[str] | None = None) -> int:
     for row in rows:
         print(f"{row['stage']:<22s}{row['median_us']:>12.1f}{row['p99_us']:>10.1f}{row['max_us']:>10.1f}")
     print(
-        f"whole loop (both stations, physics, recording): median {metrics['loop_median_us']:.0f} µs, "
+        "whole slave loop (controller, its link end, physics, recording): "
+        f"median {metrics['loop_median_us']:.0f} µs, "
         f"p99 {metrics['loop_p99_us']:.0f} µs, max {metrics['loop_max_us']:.0f} µs; "
         f"{metrics['loop_stalls']} stalls over 2 periods"
     )
-    print(f"achieved loop rate {rate:.1f} Hz, deadline misses {metrics['deadline_misses']}")
+    print(
+        f"achieved loop rate {rate:.1f} Hz, deadline misses {metrics['deadline_misses']}, "
+        f"steal {_seconds(session_steal)}"
+    )
+    floor = run_floor(args.seconds, 1e-6 * metrics["loop_median_us"])
+    print(
+        f"machine floor (a loop that only spins {metrics['loop_median_us']:.0f} µs a period, as long): "
+        f"deadline misses {floor.deadline_misses}, {floor.stalls} stalls, "
+        f"work p99 {floor.work_p99_us:.0f} µs, steal {_seconds(floor.steal_s)}"
+    )
     if args.json is not None:
         loop = {key: metrics[key] for key in ("loop_median_us", "loop_p99_us", "loop_max_us", "loop_stalls")}
-        payload = {"rows": rows, "loop_rate_hz": rate, "deadline_misses": metrics["deadline_misses"], **loop}
+        payload = {
+            "rows": rows,
+            "loop_rate_hz": rate,
+            "deadline_misses": metrics["deadline_misses"],
+            **loop,
+            "steal_s": session_steal,
+            "floor": dataclasses.asdict(floor),
+        }
         args.json.write_text(json.dumps(payload, indent=2) + "\n")
     return 0
 
