@@ -28,7 +28,7 @@ from tasks import (
     VelocityLimit,
 )
 from tasks.collision import LOOKAHEAD_TOLERANCE
-from wbc.ik import DifferentialIK
+from wbc.ik import DifferentialIK, IKStatus
 from wbc.native_ik import NativeIK
 
 ROBOT = load_robot("a2085")
@@ -150,9 +150,9 @@ def test_random_target_streams_respect_every_limit(solver, stream, acceleration)
     assert worst_clearance >= floor, f"clearance {worst_clearance:.6f} m"
 
 
-def test_the_lookahead_check_catches_a_corner_turning_in() -> None:
-    """On CORNER_TURNING_IN both solvers, in lockstep, add a look-ahead row on the same step, agree on
-    every step, and keep the clearance; the one-witness-point rows alone let the corner 0.05 mm in."""
+def lockstep(stream):
+    """The Python and the native solver on the same problem, stepped together along ``stream`` (both
+    integrate the Python step): yields (python result, native result, q after the step)."""
     solvers, configs, frames = [], [], []
     for solver in (DifferentialIK, NativeIK):
         config = Configuration(ROBOT, HOME)
@@ -163,21 +163,47 @@ def test_the_lookahead_check_catches_a_corner_turning_in() -> None:
         solvers.append(solver(config, tasks, limits, CollisionAvoidance(ROBOT, OBSTACLES)))
         configs.append(config)
         frames.append(frame)
-    start, worst, lookahead_steps = frames[0].target, np.inf, []
-    for kind, seed, steps, _ in CORNER_TURNING_IN:
+    start = frames[0].target
+    for kind, seed, steps, _ in stream:
         goal = target_pose(kind, seed)
         for k in range(steps):
             for frame in frames:
                 frame.set_target_transform(pin.SE3.Interpolate(start, goal, (k + 1) / steps))
             python, native = (ik.solve(config, DT) for ik, config in zip(solvers, configs, strict=True))
-            assert python.ok and native.ok
-            np.testing.assert_allclose(native.v, python.v, atol=5e-8)
-            assert native.info.lookahead_rows == python.info.lookahead_rows
-            if python.info.lookahead_rows:
-                lookahead_steps.append(k)
             for config in configs:
                 config.integrate_inplace(python.v, DT)
-            worst = min(worst, CLEARANCE.minimum(configs[0].q))
+            yield python, native, configs[0].q
         start = goal
-    assert lookahead_steps
+
+
+def test_the_lookahead_check_catches_a_corner_turning_in() -> None:
+    """On CORNER_TURNING_IN both solvers, in lockstep, add a look-ahead row on the same step, agree on
+    every step, and keep the clearance; the one-witness-point rows alone let the corner 0.05 mm in."""
+    worst, lookahead_steps = np.inf, 0
+    for python, native, q in lockstep(CORNER_TURNING_IN):
+        assert python.ok and native.ok
+        np.testing.assert_allclose(native.v, python.v, atol=5e-8)
+        assert native.info.lookahead_rows == python.info.lookahead_rows
+        lookahead_steps += python.info.lookahead_rows > 0
+        worst = min(worst, CLEARANCE.minimum(q))
+    assert lookahead_steps > 0
+    assert worst >= DEFAULT_SAFETY_DISTANCE - LOOKAHEAD_TOLERANCE
+
+
+def test_a_step_the_lookahead_cannot_repair_is_refused(monkeypatch) -> None:
+    """With no repair rounds allowed, both solvers refuse the corner's step alike (v = 0, naming the
+    pair) instead of returning it, and the clearance holds all the same."""
+    monkeypatch.setattr("wbc.ik.LOOKAHEAD_ROUNDS", 0)
+    monkeypatch.setattr("wbc.native_ik.LOOKAHEAD_ROUNDS", 0)
+    worst, refused = np.inf, 0
+    for python, native, q in lockstep(CORNER_TURNING_IN):
+        assert python.status is native.status
+        np.testing.assert_allclose(native.v, python.v, atol=5e-8)
+        if not python.ok:
+            refused += 1
+            assert python.status is IKStatus.INFEASIBLE and not python.v.any()
+            for result in (python, native):
+                assert "J6_housing_0|obstacle:box under the safety" in result.info.fallback_reason
+        worst = min(worst, CLEARANCE.minimum(q))
+    assert refused > 0
     assert worst >= DEFAULT_SAFETY_DISTANCE - LOOKAHEAD_TOLERANCE

@@ -77,7 +77,8 @@ class IKStatus(Enum):
 class IKInfo:
     """Diagnostics of one solve: solver ``iterations``, the number of ``collision_rows``, the closest
     distance among those pairs (``min_distance``, inf if none), the ``fallback_reason`` of a failed
-    solve, whether the soft (acceleration) limits had to be ``relaxed`` to find a step, and — computed
+    solve, whether the soft (acceleration) limits had to be ``relaxed`` to find a step, how many
+    ``lookahead_rows`` the look-ahead check added (they count in ``collision_rows``), and — computed
     on first access from a snapshot of the solution, the box and the rows — the joints at a velocity
     bound and the collision pairs (``"geom_a|geom_b"``) whose rows are active."""
 
