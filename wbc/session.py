@@ -198,6 +198,7 @@ def run_sim(
     n_cycles = int(round(scenario.duration / dt))
     master: MasterStation | None = None
     master_process: MasterProcess | None = None
+    job: MasterJob | None = None
     if fast:
         touch = SimulatedTouch(scenario.master.waypoints)
         master_end = UdpLink.master_end(slave_end.address, clock=clock, max_age=max_age)
@@ -207,7 +208,6 @@ def run_sim(
         capacity = 2 * n_cycles + 1000  # the slave's loop lags the master's clock by its deadline misses
         waypoints = tuple(scenario.master.waypoints)
         job = MasterJob(waypoints, slave_end.address, dt, settings.passivity, net, max_age, capacity)
-        master_process = MasterProcess(job)
 
     recorder = Recorder(n_cycles)
     clearance = SelfClearance(robot)
@@ -221,7 +221,8 @@ def run_sim(
     start = clock()
     record: MasterRecord | None = None
     try:
-        if master_process is not None:
+        if job is not None:
+            master_process = MasterProcess(job)
             start = clock() + START_DELAY_S
             master_process.start(start)
             while clock() < start:
