@@ -265,6 +265,12 @@ class MujocoWorld:
         mujoco.mj_forward(self.model, self.data)
         return self.read()
 
+    def place(self, q: np.ndarray) -> None:
+        """Put the arm's joints at ``q`` and update the geometry (``mj_kinematics``) without stepping the
+        physics: for measuring recorded configurations after a run (velocities and time untouched)."""
+        self.data.qpos[self._qadr] = self._vector("q", q)
+        mujoco.mj_kinematics(self.model, self.data)
+
     def read(self) -> ArmState:
         """Refill and return :attr:`state` (see the module docstring for timing and conventions)."""
         d, s = self.data, self.state

@@ -45,10 +45,6 @@ from wbc.recorder import Recorder
 from wbc.run_log import write_log
 from wbc.settings import ControllerSettings
 
-#: Clearances (arm to keep-out obstacles, arm to itself) are metrics, not control: sampled every this
-#: many cycles (100 Hz at 1 kHz), which at the arm's tool speeds (< 0.5 m/s) misses < 5 mm of approach.
-#: The two are taken half a period apart, so their costs never fall into the same cycle.
-CLEARANCE_EVERY = 10
 #: A paced run's cycle 0 starts this long after the master process is told to go (s), so both are ready.
 START_DELAY_S = 0.05
 # The status bits as plain ints: combining IntFlag members costs microseconds per cycle.
@@ -136,8 +132,6 @@ def _bind_signals(
     slave: SlaveStation,
     master: MasterStation | None,
     world: MujocoWorld,
-    clearance: SelfClearance,
-    obstacle_distance: np.ndarray,
     t: np.ndarray,
 ) -> None:
     out = slave.controller.output
@@ -160,8 +154,6 @@ def _bind_signals(
     recorder.bind("ik_ok", out.flags[2:3])
     recorder.bind("wrench", out.wrench)
     recorder.bind("contact_force", world.contact_wrench()[:3])
-    recorder.bind("obstacle_distance", obstacle_distance)
-    recorder.bind("self_distance", clearance.value)
     recorder.bind("cycle_us", out.compute_us)
     recorder.bind("stage_us", out.stage_us)
     if master is not None:  # else the master process records its own (MasterRecord.at)
@@ -210,10 +202,7 @@ def run_sim(
         job = MasterJob(waypoints, slave_end.address, dt, settings.passivity, net, max_age, capacity)
 
     recorder = Recorder(n_cycles)
-    clearance = SelfClearance(robot)
-    keep_out = [i for i, o in enumerate(scenario.obstacles) if not o.contact]
-    obstacle_distance = np.full(1, np.nan)
-    _bind_signals(recorder, slave, master, world, clearance, obstacle_distance, sim_time)
+    _bind_signals(recorder, slave, master, world, sim_time)
     elapsed = np.zeros(n_cycles)  # paced: each cycle's start, s after cycle 0's
 
     bar = _progress(n_cycles, progress)
@@ -237,11 +226,6 @@ def run_sim(
                 now = clock()
                 elapsed[k] = now - start
                 slave.tick(now)
-            phase = k % CLEARANCE_EVERY
-            if phase == 0:
-                clearance.update(world.state.q)
-            elif phase == CLEARANCE_EVERY // 2 and keep_out:
-                obstacle_distance[0] = min(world.distance(i) for i in keep_out)
             world.contact_wrench()
             recorder.record()
             if bar is not None and k % 100 == 99:
@@ -250,6 +234,7 @@ def run_sim(
                 pacer.wait()
         if master_process is not None:
             record = master_process.stop()
+        distances = clearances(world, robot, scenario.obstacles, recorder.series()["q"])
     finally:
         if bar is not None:
             bar.close()
@@ -263,6 +248,7 @@ def run_sim(
         world.close()
 
     signals = recorder.series()
+    signals.update(distances)
     if record is not None:
         signals.update(record.at(elapsed[: len(signals["t"])]))
     if pacer is not None and len(pacer.work_s) == len(signals["t"]):
@@ -302,6 +288,24 @@ def run_sim(
         if video:
             run.paths["video"] = render_video(world, signals, out_dir)
     return run
+
+
+def clearances(
+    world: MujocoWorld, robot: RobotModel, obstacles: tuple[Obstacle, ...], q_log: np.ndarray
+) -> dict[str, np.ndarray]:
+    """At every recorded configuration, after the run (metrics, not control: the loop does not pay for
+    them): the arm's closest approach to the keep-out obstacles (MuJoCo's ``mj_geomDistance``; NaN
+    with none) and to itself (coal, every pair two or more joints apart), in m, as (cycles, 1)."""
+    keep_out = [k for k, obstacle in enumerate(obstacles) if not obstacle.contact]
+    own = SelfClearance(robot)
+    to_obstacles = np.full((len(q_log), 1), np.nan)
+    to_self = np.empty((len(q_log), 1))
+    for i, q in enumerate(q_log):
+        to_self[i, 0] = own.update(q)
+        if keep_out:
+            world.place(q)
+            to_obstacles[i, 0] = min(world.distance(k) for k in keep_out)
+    return {"obstacle_distance": to_obstacles, "self_distance": to_self}
 
 
 def loop_statistics(work: np.ndarray, period: float) -> dict[str, float | int]:
