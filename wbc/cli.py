@@ -157,7 +157,12 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--video", action="store_true", help="render the run offscreen (MP4 with ffmpeg, else PNGs)"
     )
-    sim.add_argument("--fast", action="store_true", help="run unpaced, as fast as the machine allows")
+    sim.add_argument(
+        "--fast",
+        action="store_true",
+        help="run unpaced, as fast as the machine allows, master and slave in one loop (reproducible); "
+        "paced runs put the simulated Touch in a process of its own",
+    )
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(run=_sim)
 
