@@ -100,13 +100,11 @@ class MasterJob:
 @dataclass
 class MasterRecord:
     """What the master process did, one row per cycle k (started at t₀ + k·dt, period ``dt``): the force
-    it rendered and the one commanded (N), the passivity observer's energy (J); how many cycles started
-    more than a period late, the passivity controller's activations and the master end's packet
-    counters."""
+    it rendered (N) and the passivity observer's energy (J); how many cycles started more than a
+    period late, the passivity controller's activations and the master end's packet counters."""
 
     dt: float
     rendered: np.ndarray
-    command: np.ndarray
     energy: np.ndarray
     late_cycles: int
     passivity_activations: int
@@ -116,11 +114,7 @@ class MasterRecord:
         """The master's signals as the slave saw them: at each slave cycle's start (s after t₀), the
         newest master cycle begun by then (sample and hold)."""
         index = np.clip(np.floor(elapsed / self.dt).astype(int), 0, len(self.energy) - 1)
-        return {
-            "master_force": self.rendered[index],
-            "master_command": self.command[index],
-            "po_energy": self.energy[index, None],
-        }
+        return {"master_force": self.rendered[index], "po_energy": self.energy[index, None]}
 
 
 class MasterProcess:
@@ -184,8 +178,7 @@ def _serve(job: MasterJob, connection: Connection) -> None:
         touch = SimulatedTouch(job.waypoints)
         link = ImpairedLink(UdpLink.master_end(job.peer, max_age=job.max_age), job.network)
         station = MasterStation(touch, link, job.dt, job.passivity, advance=touch.step)
-        rendered, command = np.zeros((job.cycles, 3)), np.zeros((job.cycles, 3))
-        energy = np.zeros(job.cycles)
+        rendered, energy = np.zeros((job.cycles, 3)), np.zeros(job.cycles)
         connection.send(("ready", None))
         t0 = connection.recv()
         late = 0
@@ -204,7 +197,6 @@ def _serve(job: MasterJob, connection: Connection) -> None:
                 late += 1
             station.tick(now)
             rendered[k] = station.rendered
-            command[k] = station.command
             energy[k] = station.passivity.energy
         touch.close()
         link.close()
@@ -212,8 +204,7 @@ def _serve(job: MasterJob, connection: Connection) -> None:
         if cycles == job.cycles:
             connection.recv()  # the stop
         counters = link.counters.as_dict()
-        signals = rendered[:cycles], command[:cycles], energy[:cycles]
-        record = MasterRecord(dt, *signals, late, activations, counters)
+        record = MasterRecord(dt, rendered[:cycles], energy[:cycles], late, activations, counters)
         connection.send(("record", record))
     except BaseException:  # noqa: BLE001 — whatever stops the child is reported to the parent
         connection.send(("error", traceback.format_exc()))

@@ -156,9 +156,9 @@ def _bind_signals(
     recorder.bind("contact_force", world.contact_wrench()[:3])
     recorder.bind("cycle_us", out.compute_us)
     recorder.bind("stage_us", out.stage_us)
+    recorder.bind("master_command", out.master_force)  # what the slave commands the Touch to render
     if master is not None:  # else the master process records its own (MasterRecord.at)
         recorder.bind("master_force", master.rendered)
-        recorder.bind("master_command", master.command)
         recorder.bind_scalar("po_energy", lambda: master.passivity.energy)
 
 
