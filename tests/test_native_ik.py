@@ -74,6 +74,7 @@ def assert_same_step(a, b) -> None:
     assert a.status is b.status, (a, b)
     np.testing.assert_allclose(b.v, a.v, atol=SAME_VELOCITY, rtol=0)
     assert b.info.collision_rows == a.info.collision_rows
+    assert b.info.lookahead_rows == a.info.lookahead_rows
     assert b.info.relaxed == a.info.relaxed
     assert b.info.min_distance == pytest.approx(a.info.min_distance, abs=1e-12)
     assert b.info.active_joint_bounds == a.info.active_joint_bounds

@@ -8,7 +8,8 @@
 //                G v ≤ h                  (collision velocity dampers, rows of unit norm)
 //
 // with the kinematics (Pinocchio), the distances and witness points (coal through Pinocchio's geometry
-// model) and the QP (a warm-started proxsuite::proxqp::dense::QP, built once) all in one call, so a
+// model), the QP (a warm-started proxsuite::proxqp::dense::QP, built once) and the look-ahead check of
+// the solved step against the exact geometry at q ⊕ v dt (tasks/collision.py) all in one call, so a
 // control cycle pays Python's call overhead once instead of some hundred times. Every formula, tolerance
 // and fallback mirrors the Python path line by line; tests/test_native_ik.py checks that the two agree.
 //

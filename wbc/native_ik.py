@@ -2,9 +2,9 @@
 
 :class:`NativeIK` takes the same tasks, limits and collision avoidance as
 :class:`~wbc.ik.DifferentialIK` and gives the same answer (tests/test_native_ik.py holds the two to
-1e-9 rad/s, with the same statuses and fallbacks), but one ``solve`` is one call into
-``wbc._ik_kernel`` (wbc/_ik_kernel.cpp): forward kinematics and Jacobians (Pinocchio), distances and
-witness points (coal), the stacked task rows, the velocity box, the damper rows and the warm-started
+5e-8 rad/s, proxqp's own tolerance, with the same statuses and fallbacks). One ``solve`` is one call
+into ``wbc._ik_kernel`` (wbc/_ik_kernel.cpp): forward kinematics and Jacobians (Pinocchio), distances
+and witness points (coal), the stacked task rows, the velocity box, the damper rows, the warm-started
 proxqp solve and the look-ahead check of the step, all without returning to Python. It reads
 ``configuration.q`` only: the kernel runs its own kinematics, so the configuration need not be
 updated for it.
