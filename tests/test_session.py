@@ -287,7 +287,8 @@ def test_paced_run_feels_the_press_through_the_master_process():
     assert 0.05 < metrics["max_master_force_n"] <= MAX_FORCE + 1e-9
     assert metrics["force_reflection_rms_error_n"] < 0.6
     assert metrics["packets_received"] >= 6700 and metrics["packets_rejected"] == 0
-    assert metrics["watchdog_trips"] == 0 and metrics["master_late_cycles"] >= 0
+    assert metrics["watchdog_trips"] == 0
+    assert metrics["master_late_cycles"] < 0.05 * 6800  # the master kept its own schedule
 
 
 def test_master_record_is_sampled_and_held_at_the_slave_cycles():
