@@ -78,13 +78,13 @@ def plot_forces(signals: dict[str, np.ndarray], force_scale: float, rotation: np
 
 
 def plot_cycle_times(signals: dict[str, np.ndarray], period_s: float, path: Path) -> None:
-    """Histogram of the control cycle's compute time and, for a paced run, of the whole loop
-    iteration's work (both stations, the physics, the recording) against the period."""
+    """Histogram of the control cycle's compute time and, for a paced run, of the slave loop
+    iteration's work (the controller, its link end, the physics, the recording) against the period."""
     cycle = signals["cycle_us"][:, 0]
     fig, ax = plt.subplots(figsize=(8, 4.5))
     series = [("control cycle", cycle, "tab:blue")]
     if "loop_us" in signals:
-        series.append(("whole loop iteration", signals["loop_us"][:, 0], "tab:green"))
+        series.append(("slave loop iteration", signals["loop_us"][:, 0], "tab:green"))
     top = max(1.1 * period_s * 1e6, *(1.2 * float(np.percentile(values, 99.9)) for _, values, _ in series))
     bins = np.linspace(0.0, top, 120)
     for name, values, color in series:

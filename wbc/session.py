@@ -309,9 +309,9 @@ def clearances(
 
 
 def loop_statistics(work: np.ndarray, period: float) -> dict[str, float | int]:
-    """The whole loop iteration's work (both stations, the physics, the recording; µs): median, p99,
-    max, and how many iterations overran by more than a whole period (stalls of the process, not
-    slow cycles)."""
+    """The slave loop iteration's work (the controller, its link end, the physics, the recording; µs):
+    median, p99, max, and how many iterations overran by more than a whole period (stalls of the
+    process, not slow cycles)."""
     return {
         "loop_median_us": float(np.median(work)),
         "loop_p99_us": float(np.percentile(work, 99)),
