@@ -41,6 +41,11 @@ class Recorder:
         self._columns[name] = (-1, 1)  # placed after the array columns when the table is built
         self._scalars.append((name, getter))
 
+    def allocate(self) -> None:
+        """End the binding and allocate the table now (tens of MB for a long run take milliseconds to
+        fill), so that the first :meth:`record` of a paced loop costs what the others do."""
+        self._build()
+
     @property
     def arrays(self) -> dict[str, np.ndarray]:
         """Every signal's ``(capacity, n)`` block of the table (NaN where not yet recorded)."""
@@ -67,7 +72,7 @@ class Recorder:
         if name in self._columns:
             raise ValueError(f"signal {name!r} is already bound")
         if self._table is not None:
-            raise ValueError(f"signal {name!r}: bind every signal before the first record()")
+            raise ValueError(f"signal {name!r}: bind every signal before allocate() or the first record()")
 
     def _build(self) -> np.ndarray:
         """The table, allocated (NaN) once the signals are known; scalar columns follow the arrays."""

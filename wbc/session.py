@@ -203,6 +203,7 @@ def run_sim(
 
     recorder = Recorder(n_cycles)
     _bind_signals(recorder, slave, master, world, sim_time)
+    recorder.allocate()
     elapsed = np.zeros(n_cycles)  # paced: each cycle's start, s after cycle 0's
 
     bar = _progress(n_cycles, progress)
