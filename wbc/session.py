@@ -233,13 +233,13 @@ def run_sim(
                 bar.update(100)
             if pacer is not None:
                 pacer.wait()
+        wall = clock() - start  # the loop's, before the master's hand-over and the clearances
         if master_process is not None:
             record = master_process.stop()
         distances = clearances(world, robot, scenario.obstacles, recorder.series()["q"])
     finally:
         if bar is not None:
             bar.close()
-        wall = clock() - start
         if master is not None:
             master.device.close()
             master.link.close()
