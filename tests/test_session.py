@@ -289,6 +289,7 @@ def test_paced_run_feels_the_press_through_the_master_process():
     assert metrics["packets_received"] >= 6700 and metrics["packets_rejected"] == 0
     assert metrics["watchdog_trips"] == 0
     assert metrics["master_late_cycles"] < 0.05 * 6800  # the master kept its own schedule
+    assert metrics["passivity_activations"] > 0  # the master's passivity controller acted on the impacts
 
 
 def test_master_record_is_sampled_and_held_at_the_slave_cycles():
