@@ -18,6 +18,7 @@ import pytest
 from robots.touch import MAX_FORCE
 from sim.network import NetworkConfig
 from sim.scenario import Scenario
+from wbc.link import UdpLink
 from wbc.master_station import MasterJob, MasterProcess, MasterRecord
 from wbc.session import run_sim
 
@@ -306,3 +307,20 @@ def test_a_master_process_that_fails_is_a_clear_error():
     job = MasterJob((), ("127.0.0.1", _free_port()), 1e-3, True, NetworkConfig(), 0.05, 10)
     with pytest.raises(RuntimeError, match="(?s)the master process failed.*at least one waypoint"):
         MasterProcess(job)
+
+
+def test_a_master_process_that_dies_mid_run_is_reported_at_once():
+    """Killed after it started, the master process is reported by the next check, not at the end."""
+    slave_end = UdpLink.slave_end()
+    master = MasterProcess(MasterJob(tuple(_scenario(FREE).master.waypoints), slave_end.address, 1e-3,
+                                     True, NetworkConfig(), 0.05, 5000))  # fmt: skip
+    try:
+        master.start(time.monotonic())
+        master.check()  # running: nothing to report
+        master._process.kill()
+        master._process.wait(timeout=5.0)
+        with pytest.raises(RuntimeError, match="the master process ended"):
+            master.check()
+    finally:
+        master.close()
+        slave_end.close()

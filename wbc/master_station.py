@@ -121,7 +121,8 @@ class MasterProcess:
     """A simulated Touch's :class:`MasterStation` in a child process (module docstring).
 
     Construction starts the process and returns once its link is open; :meth:`start` gives it the
-    time t₀ (``time.monotonic``) of cycle 0; :meth:`stop` ends it after its current cycle and returns
+    time t₀ (``time.monotonic``) of cycle 0; :meth:`check` raises if the child has failed since (cheap
+    enough to call every hundred cycles); :meth:`stop` ends it after its current cycle and returns
     the :class:`MasterRecord`. A failure in the child is raised here as a RuntimeError with its
     traceback.
     """
@@ -139,6 +140,13 @@ class MasterProcess:
 
     def start(self, t0: float) -> None:
         self._connection.send(t0)
+
+    def check(self) -> None:
+        """Raise the child's failure, if it has failed or ended: while it runs it sends nothing."""
+        if self._connection.poll():
+            self._expect("report", 0.0)
+            self.close()
+            raise RuntimeError("the master process reported before it was stopped")
 
     def stop(self) -> MasterRecord:
         self._connection.send(None)

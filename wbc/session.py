@@ -229,8 +229,11 @@ def run_sim(
                 slave.tick(now)
             world.contact_wrench()
             recorder.record()
-            if bar is not None and k % 100 == 99:
-                bar.update(100)
+            if k % 100 == 99:
+                if bar is not None:
+                    bar.update(100)
+                if master_process is not None:
+                    master_process.check()
             if pacer is not None:
                 pacer.wait()
         wall = clock() - start  # the loop's, before the master's hand-over and the clearances
