@@ -29,7 +29,7 @@ from tasks import (
 )
 from tasks.collision import LOOKAHEAD_TOLERANCE
 from wbc.ik import DifferentialIK, IKStatus
-from wbc.native_ik import NativeIK
+from wbc.native_ik import AGREEMENT, NativeIK
 
 ROBOT = load_robot("a2085")
 MODEL = ROBOT.model
@@ -182,7 +182,7 @@ def test_the_lookahead_check_catches_a_corner_turning_in() -> None:
     worst, lookahead_steps = np.inf, 0
     for python, native, q in lockstep(CORNER_TURNING_IN):
         assert python.ok and native.ok
-        np.testing.assert_allclose(native.v, python.v, atol=5e-8)
+        np.testing.assert_allclose(native.v, python.v, atol=AGREEMENT)
         assert native.info.lookahead_rows == python.info.lookahead_rows
         lookahead_steps += python.info.lookahead_rows > 0
         worst = min(worst, CLEARANCE.minimum(q))
@@ -198,7 +198,7 @@ def test_a_step_the_lookahead_cannot_repair_is_refused(monkeypatch) -> None:
     worst, refused = np.inf, 0
     for python, native, q in lockstep(CORNER_TURNING_IN):
         assert python.status is native.status
-        np.testing.assert_allclose(native.v, python.v, atol=5e-8)
+        np.testing.assert_allclose(native.v, python.v, atol=AGREEMENT)
         if not python.ok:
             refused += 1
             assert python.status is IKStatus.INFEASIBLE and not python.v.any()

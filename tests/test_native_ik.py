@@ -27,7 +27,7 @@ from tasks import (
     VelocityLimit,
 )
 from wbc.ik import DifferentialIK, IKStatus
-from wbc.native_ik import NativeIK
+from wbc.native_ik import AGREEMENT, NativeIK
 
 ROBOT = load_robot("a2085")
 EE = "end_effector"
@@ -64,15 +64,9 @@ def wandering_target(start: pin.SE3, k: int) -> tuple[np.ndarray, np.ndarray]:
     return position, rotation
 
 
-#: How close two solves of the same QP (equal to 1e-12) come. proxqp stops at eps_abs = 1e-8, so where the
-#: two take different iteration paths (a thin relaxed box: 2 against 4 iterations) they agree to about
-#: that, not to rounding: measured 1e-13 on all but one step of 6000, 7.6e-9 on that one.
-SAME_VELOCITY = 5e-8  # rad/s
-
-
 def assert_same_step(a, b) -> None:
     assert a.status is b.status, (a, b)
-    np.testing.assert_allclose(b.v, a.v, atol=SAME_VELOCITY, rtol=0)
+    np.testing.assert_allclose(b.v, a.v, atol=AGREEMENT, rtol=0)
     assert b.info.collision_rows == a.info.collision_rows
     assert b.info.lookahead_rows == a.info.lookahead_rows
     assert b.info.relaxed == a.info.relaxed
@@ -85,7 +79,7 @@ def assert_same_step(a, b) -> None:
 @pytest.mark.parametrize("acceleration", [False, True])
 def test_kernel_matches_the_python_path_step_by_step(acceleration) -> None:
     """3 s of a wandering target with self-collision and four obstacle primitives: the same QP (to
-    1e-12), the same velocity (to SAME_VELOCITY), the same active sets, along one shared trajectory."""
+    1e-12), the same velocity (to AGREEMENT), the same active sets, along one shared trajectory."""
     limits = [VelocityLimit(ROBOT.limits), ConfigurationLimit(ROBOT.limits)]
     if acceleration:
         limits.append(AccelerationLimit(ROBOT.limits))
@@ -103,7 +97,7 @@ def test_kernel_matches_the_python_path_step_by_step(acceleration) -> None:
             np.testing.assert_allclose(H_n, H_p, rtol=1e-12, atol=1e-12)
             np.testing.assert_allclose(g_n, g_p, rtol=1e-12, atol=1e-12)
             # The acceleration box is relative to each solver's own previous velocity.
-            np.testing.assert_allclose(box_n, box_p, atol=SAME_VELOCITY)
+            np.testing.assert_allclose(box_n, box_p, atol=AGREEMENT)
             # The same rows, ordered by collision pair.
             order_p, order_n = np.argsort(python.collision.active_pairs), np.argsort(native.row_pairs)
             np.testing.assert_allclose(G_n[order_n], G_p[order_p], atol=1e-12)
@@ -115,7 +109,7 @@ def test_kernel_matches_the_python_path_step_by_step(acceleration) -> None:
         active_seen += bool(a.info.active_collision_pairs)
         for config in (config_p, config_n):
             config.integrate_inplace(a.v, DT)
-        np.testing.assert_allclose(native.previous_velocity, python.previous_velocity, atol=SAME_VELOCITY)
+        np.testing.assert_allclose(native.previous_velocity, python.previous_velocity, atol=AGREEMENT)
     assert rows_seen > 300 and active_seen > 50
     if acceleration:
         assert relaxed_seen > 0

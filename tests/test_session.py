@@ -168,7 +168,6 @@ def test_watchdog_trips_and_the_arm_comes_to_rest(tmp_path):
     from sim.touch_sim import SimulatedTouch
     from sim.world import MujocoWorld
     from wbc.controller import TeleopController
-    from wbc.link import UdpLink
     from wbc.master_station import MasterStation
     from wbc.session import SlaveStation, controller_settings
 
@@ -296,7 +295,7 @@ def test_paced_run_feels_the_press_through_the_master_process():
 def test_master_record_is_sampled_and_held_at_the_slave_cycles():
     """The slave's cycle starting at s seconds sees the newest master cycle begun by then: ⌊s/dt⌋."""
     rows = np.arange(5.0)
-    record = MasterRecord(1e-3, np.c_[rows, -rows, rows], 10 * rows, 0, 0, {})
+    record = MasterRecord(1e-3, np.c_[rows, -rows, rows], 10 * rows, 0, 0)
     seen = record.at(np.array([-1e-4, 0.0, 0.00099, 0.0031, 0.5]))
     np.testing.assert_array_equal(seen["master_force"][:, 1], [0, 0, 0, -3, -4])
     np.testing.assert_array_equal(seen["po_energy"][:, 0], [0, 0, 0, 30, 40])

@@ -101,14 +101,13 @@ class MasterJob:
 class MasterRecord:
     """What the master process did, one row per cycle k (started at t₀ + k·dt, period ``dt``): the force
     it rendered (N) and the passivity observer's energy (J); how many cycles started more than a
-    period late, the passivity controller's activations and the master end's packet counters."""
+    period late and the passivity controller's activations."""
 
     dt: float
     rendered: np.ndarray
     energy: np.ndarray
     late_cycles: int
     passivity_activations: int
-    link: dict
 
     def at(self, elapsed: np.ndarray) -> dict[str, np.ndarray]:
         """The master's signals as the slave saw them: at each slave cycle's start (s after t₀), the
@@ -211,8 +210,7 @@ def _serve(job: MasterJob, connection: Connection) -> None:
         activations = station.passivity.counters.activations
         if cycles == job.cycles:
             connection.recv()  # the stop
-        counters = link.counters.as_dict()
-        record = MasterRecord(dt, rendered[:cycles], energy[:cycles], late, activations, counters)
+        record = MasterRecord(dt, rendered[:cycles], energy[:cycles], late, activations)
         connection.send(("record", record))
     except BaseException:  # noqa: BLE001 — whatever stops the child is reported to the parent
         connection.send(("error", traceback.format_exc()))

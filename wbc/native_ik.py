@@ -1,11 +1,12 @@
 """The compiled fast path of the differential IK: the QP of :mod:`wbc.ik`, built and solved in C++.
 
 :class:`NativeIK` takes the same tasks, limits and collision avoidance as
-:class:`~wbc.ik.DifferentialIK` and gives the same answer (tests/test_native_ik.py holds the two to
-5e-8 rad/s, proxqp's own tolerance, with the same statuses and fallbacks). One ``solve`` is one call
-into ``wbc._ik_kernel`` (wbc/_ik_kernel.cpp): forward kinematics and Jacobians (Pinocchio), distances
-and witness points (coal), the stacked task rows, the velocity box, the damper rows, the warm-started
-proxqp solve and the look-ahead check of the step, all without returning to Python. It reads
+:class:`~wbc.ik.DifferentialIK` and gives the same answer: tests/test_native_ik.py holds the two
+to ``AGREEMENT`` = 5e-8 rad/s, about proxqp's own tolerance, with the same statuses and fallbacks.
+One ``solve`` is one call into ``wbc._ik_kernel`` (wbc/_ik_kernel.cpp): forward kinematics and
+Jacobians (Pinocchio), distances and witness points (coal), the stacked task rows, the velocity box,
+the damper rows, the warm-started proxqp solve and the look-ahead check of the step, all without
+returning to Python. It reads
 ``configuration.q`` only: the kernel runs its own kinematics, so the configuration need not be
 updated for it.
 
@@ -56,6 +57,11 @@ _FRAME_TASKS = {FrameTask: 0, PositionTask: 1, OrientationTask: 2}
 _JOINT_TASKS = {PostureTask: 3, DampingTask: 4}
 _STATUSES = (IKStatus.SOLVED, IKStatus.INFEASIBLE, IKStatus.SOLVER_FAILED, IKStatus.NON_FINITE)
 _NO_ARRAY = np.zeros(0)
+#: How closely NativeIK's velocity matches DifferentialIK's on the same QP (equal to 1e-12), rad/s.
+#: proxqp stops at eps_abs = 1e-8, so where the two take different iteration paths (a thin relaxed
+#: box: 2 against 4 iterations) they agree to about that, not to rounding: measured 1e-13 on all but
+#: one step of 6000, 7.6e-9 on that one.
+AGREEMENT = 5e-8
 
 
 def _shape(geometry: coal.CollisionGeometry) -> tuple[int, np.ndarray]:
