@@ -1,9 +1,10 @@
-"""Builds the compiled IK kernel, ``wbc._ik_kernel`` (wbc/_ik_kernel.cpp), against the C++ headers and
-libraries that the Pinocchio, coal, proxsuite and Eigen wheels install under their cmeel prefix.
+"""Builds the compiled kernels, ``wbc._ik_kernel`` (the IK) and ``wbc._torque_kernel`` (the torque law),
+against the C++ headers and libraries that the Pinocchio, coal, proxsuite and Eigen wheels install under
+their cmeel prefix.
 
 Everything else about the package is in pyproject.toml. Build with the runtime wheels installed (the
-Makefile runs ``pip install --no-build-isolation``) so that the kernel links the very libraries Python
-loads; its run path points at them both relative to an installed package and absolutely.
+Makefile runs ``pip install --no-build-isolation``) so that the kernels link the very libraries Python
+loads; their run path points at them both relative to an installed package and absolutely.
 """
 
 from importlib.util import find_spec
@@ -21,25 +22,34 @@ PREFIX = Path(spec.origin).resolve().parents[4]
 if not (PREFIX / "include" / "pinocchio").is_dir() or not (PREFIX / "include" / "eigen3").is_dir():
     raise RuntimeError(f"Pinocchio and Eigen headers not found under {PREFIX}: pip install pin cmeel-eigen")
 
-kernel = Pybind11Extension(
-    "wbc._ik_kernel",
-    ["wbc/_ik_kernel.cpp"],
-    cxx_std=17,
-    define_macros=[
-        ("NDEBUG", None),
-        # The definitions the wheels' CMake targets export (pinocchio, coal).
-        ("PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION", None),
-        ("PINOCCHIO_WITH_HPP_FCL", None),
-        ("BOOST_MPL_LIMIT_LIST_SIZE", "30"),
-        ("BOOST_MPL_LIMIT_VECTOR_SIZE", "30"),
-        ("COAL_BACKWARD_COMPATIBILITY_WITH_HPP_FCL", None),
-    ],
-    # -isystem: the dependencies' own warnings are not ours. No -march: the wheels' libraries are built
-    # for baseline x86-64, and Eigen objects crossing into them must have the same alignment.
-    extra_compile_args=["-O3", *(f"-isystem{PREFIX / path}" for path in ("include", "include/eigen3"))],
-    library_dirs=[str(PREFIX / "lib")],
-    libraries=["pinocchio_default", "pinocchio_collision", "coal", "boost_serialization"],
-    runtime_library_dirs=["$ORIGIN/../cmeel.prefix/lib", str(PREFIX / "lib")],
-)
+def kernel(name: str, libraries: list[str]) -> Pybind11Extension:
+    """The extension ``wbc.<name>`` from ``wbc/<name>.cpp``, linked to ``libraries`` of the cmeel prefix."""
+    return Pybind11Extension(
+        f"wbc.{name}",
+        [f"wbc/{name}.cpp"],
+        cxx_std=17,
+        define_macros=[
+            ("NDEBUG", None),
+            # The definitions the wheels' CMake targets export (pinocchio, coal).
+            ("PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION", None),
+            ("PINOCCHIO_WITH_HPP_FCL", None),
+            ("BOOST_MPL_LIMIT_LIST_SIZE", "30"),
+            ("BOOST_MPL_LIMIT_VECTOR_SIZE", "30"),
+            ("COAL_BACKWARD_COMPATIBILITY_WITH_HPP_FCL", None),
+        ],
+        # -isystem: the dependencies' own warnings are not ours. No -march: the wheels' libraries are built
+        # for baseline x86-64, and Eigen objects crossing into them must have the same alignment.
+        extra_compile_args=["-O3", *(f"-isystem{PREFIX / path}" for path in ("include", "include/eigen3"))],
+        library_dirs=[str(PREFIX / "lib")],
+        libraries=libraries,
+        runtime_library_dirs=["$ORIGIN/../cmeel.prefix/lib", str(PREFIX / "lib")],
+    )
 
-setup(ext_modules=[kernel], cmdclass={"build_ext": build_ext})
+
+setup(
+    ext_modules=[
+        kernel("_ik_kernel", ["pinocchio_default", "pinocchio_collision", "coal", "boost_serialization"]),
+        kernel("_torque_kernel", ["pinocchio_default", "boost_serialization"]),
+    ],
+    cmdclass={"build_ext": build_ext},
+)

@@ -267,3 +267,51 @@ def test_feedforward_effort_bad_input(robot):
     assert controller.counters.bad_state == 1
     q = HOME + 0.1
     np.testing.assert_allclose(controller.feedforward_effort(q, ZERO, ZERO), controller.gravity(q), atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        TorqueConfig(),
+        TorqueConfig(derivative_on_reference=False, integral_zone=None),
+        TorqueConfig(gravity=False, coriolis=False, integral_limit=np.full(6, 0.5)),
+    ],
+    ids=["defaults", "derivative-on-measurement-no-zone", "no-gravity-no-coriolis"],
+)
+def test_the_compiled_law_follows_its_equations_cycle_by_cycle(robot, config):
+    """400 random cycles (errors inside and outside the integration zone, saturating and unwinding ones)
+    against the module docstring's law written out here with numpy and Pinocchio's rnea."""
+    import pinocchio as pin
+
+    controller = TorqueController(robot, config)
+    model = pin.Model(robot.model)
+    model.armature[:] = config.armature
+    if not config.gravity:
+        model.gravity.linear[:] = 0.0
+    data = model.createData()
+    limit = controller.limit
+    share = DEFAULT_INTEGRAL_SHARE * limit if config.integral_limit is None else config.integral_limit
+    bound = share / config.ki
+    zone = np.inf if config.integral_zone is None else config.integral_zone
+    integral = np.zeros(6)
+    rng = np.random.default_rng(7)
+    for k in range(400):
+        q, dq = HOME + rng.normal(0, 0.3, 6), rng.normal(0, 1, 6)
+        scale = (0.01, 0.05, 1.0)[k % 3]  # inside the zone, outside it, saturating
+        q_ref, dq_ref, ddq_ref = q + rng.normal(0, scale, 6), rng.normal(0, 1, 6), rng.normal(0, 5, 6)
+        model_terms = pin.rnea(model, data, q, dq if config.coriolis else ZERO, ddq_ref)
+        e = q_ref - q
+        u = (
+            config.kp * e
+            + config.kd * ((dq_ref if config.derivative_on_reference else ZERO) - dq)
+            + model_terms
+            + config.viscous_friction * dq_ref
+            + config.ki * integral
+        )
+        expected = np.clip(u, -limit, limit)
+        grows = ((u - expected) * e <= 0) & ((np.abs(e) <= zone) | (e * integral < 0))
+        integral = np.clip(integral + np.where(grows, e * controller.dt, 0.0), -bound, bound)
+        np.testing.assert_allclose(controller.compute(q, dq, q_ref, dq_ref, ddq_ref), expected, atol=1e-9)
+        np.testing.assert_array_equal(controller.saturated, expected != u)
+        np.testing.assert_allclose(controller.integral_torque, config.ki * integral, atol=1e-12)
+    assert 0 < controller.counters.saturated < 400

@@ -42,6 +42,7 @@ import pinocchio as pin
 
 from robots import a2085
 from robots.model import RobotModel
+from wbc import _torque_kernel
 
 # Defaults tuned for the A-2085-06 twin in MuJoCo at 1 kHz (tests/test_torque.py; README): stiffness near
 # HEBI's position gains (A-2085-06.xml: 50 75 30 10 5 5 N·m/rad), giving ω_n ≈ 14–30 rad/s at the median
@@ -118,94 +119,77 @@ class TorqueCounters:
     saturated: int = 0
 
 
-def _finite(x: np.ndarray) -> bool:
-    """True if every entry is finite: a NaN or ±inf makes x·x non-finite (so does an absurd |x| > 1e154,
-    rightly refused too); one dot product, no temporary array."""
-    return math.isfinite(x.dot(x))
-
-
 class TorqueController:
     """τ = PID(e) + g + M q̈_ref + C q̇ + B q̇_ref, saturated, with anti-windup (module docstring).
 
-    Build once per arm; :meth:`compute` runs every cycle on preallocated buffers and returns the same
-    (read-only) array each time, refilled in place.
+    Build once per arm; the configuration is read then (gains and switches are fixed for the
+    controller's life). :meth:`compute` runs every cycle in one call of the compiled law
+    (``wbc._torque_kernel``, wbc/_torque_kernel.cpp) and returns the same (read-only) array each time,
+    refilled in place.
     """
 
     def __init__(self, robot: RobotModel, config: TorqueConfig | None = None, dt: float = 0.001) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt}")
         self.config = config if config is not None else TorqueConfig()
+        c = self.config
         n = robot.nq
-        self.config.check(n)
+        c.check(n)
         self.dt = float(dt)
         self.n = n
-        self._shape = (n,)
         self.limit = np.array(robot.limits.effort, dtype=float)
-        self._model = pin.Model(robot.model)
-        self._model.armature[:] = self.config.armature
-        self._data = self._model.createData()
-        self._model_no_gravity = pin.Model(self._model)
-        self._model_no_gravity.gravity.linear[:] = 0.0
-        self._data_no_gravity = self._model_no_gravity.createData()
-        self._zeros = np.zeros(n)
-        self._tmp = np.zeros(n)
-        self._integral = [0.0] * n  # ∫e dt, rad·s
+        model = pin.Model(robot.model)
+        model.armature[:] = c.armature
+        limit = c.integral_limit
+        limit = DEFAULT_INTEGRAL_SHARE * self.limit if limit is None else limit
+        with np.errstate(divide="ignore", invalid="ignore"):
+            integral_bound = np.where(c.ki > 0, limit / c.ki, 0.0)  # the clamp on ∫e
+        self._kernel = _torque_kernel.TorqueKernel(
+            model.saveToString(),
+            self.dt,
+            c.kp,
+            c.ki,
+            c.kd,
+            self.limit,
+            integral_bound,
+            c.viscous_friction,
+            gravity=c.gravity,
+            acceleration=c.acceleration,
+            coriolis=c.coriolis,
+            friction=c.friction,
+            integral=c.integral,
+            derivative_on_reference=c.derivative_on_reference,
+            integral_zone=math.inf if c.integral_zone is None else c.integral_zone,
+        )
         self._tau = np.zeros(n)
         self._tau_view = self._tau.view()
         self._tau_view.setflags(write=False)
         self._model_tau = np.zeros(n)
-        self._last_q = np.zeros(n)
-        self._last_q_ref = np.zeros(n)
-        self._has_good_state = False
-        self._has_good_reference = False
-        limit = self.config.integral_limit
-        limit = DEFAULT_INTEGRAL_SHARE * self.limit if limit is None else limit
-        with np.errstate(divide="ignore", invalid="ignore"):
-            self._integral_bound = np.where(self.config.ki > 0, limit / self.config.ki, 0.0)  # on ∫e
-        # The per-cycle law runs on float lists (six joints: cheaper than a numpy call per term).
-        self._limit_values = self.limit.tolist()
-        self._integral_bound_values = self._integral_bound.tolist()
         #: Joints whose output was clipped at the torque limit in the latest cycle.
         self.saturated = np.zeros(n, dtype=bool)
+        self._kernel.bind_outputs(self._tau, self.saturated)
         self.counters = TorqueCounters()
 
-    def _saturate(self, x: list[float]) -> None:
-        """τ = clip(x, −τ_max, τ_max), into the output buffer."""
-        self._tau[:] = [
-            limit if v > limit else (-limit if v < -limit else v)
-            for v, limit in zip(x, self._limit_values, strict=True)
-        ]
+    def _count(self, flags: int) -> None:
+        """Add a cycle's kernel flags to the counters."""
+        counters = self.counters
+        counters.bad_state += bool(flags & _torque_kernel.BAD_STATE)
+        counters.bad_reference += bool(flags & _torque_kernel.BAD_REFERENCE)
+        counters.saturated += bool(flags & _torque_kernel.SATURATED)
 
     # ------------------------------------------------------------------ model terms
-    def _rnea(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, gravity: bool) -> np.ndarray:
-        if gravity:
-            return pin.rnea(self._model, self._data, q, v, a)
-        return pin.rnea(self._model_no_gravity, self._data_no_gravity, q, v, a)
-
     def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         """τ_model = M(q) q̈ + C(q, q̇) q̇ + g(q) + B q̇ (armature in M): the torque the modelled arm needs
-        for the motion (q, q̇, q̈), whatever the switches say. The contact estimator subtracts it."""
-        np.copyto(self._model_tau, self._rnea(q, dq, ddq, gravity=True))
-        np.multiply(self.config.viscous_friction, dq, out=self._tmp)
-        self._model_tau += self._tmp
+        for the motion (q, q̇, q̈), whatever the switches say. The contact estimator subtracts it.
+        Returns a buffer refilled on every call."""
+        self._kernel.inverse_dynamics(q, dq, ddq, self._model_tau)
         return self._model_tau
 
     def gravity(self, q: np.ndarray) -> np.ndarray:
-        """g(q), the torque that holds the arm still at q (a fresh array; not for the 1 kHz loop)."""
-        return pin.computeGeneralizedGravity(self._model, self._data, np.asarray(q, dtype=float)).copy()
-
-    def _model_terms(self, q: np.ndarray, v: np.ndarray, ddq_ref: np.ndarray) -> list[float]:
-        """rnea(q, v, q̈_ref) with the model terms as switched (v: the velocity Coriolis uses)."""
-        c = self.config
-        if not (c.gravity or c.coriolis or c.acceleration):
-            return [0.0] * self.n
-        v = v if c.coriolis else self._zeros
-        a = ddq_ref if c.acceleration else self._zeros
-        return self._rnea(q, v, a, c.gravity).tolist()
-
-    def _friction(self) -> list[float]:
-        """B, or zeros with the friction term switched off."""
-        return self.config.viscous_friction.tolist() if self.config.friction else [0.0] * self.n
+        """g(q), the torque that holds the arm still at q (a fresh array)."""
+        g = np.zeros(self.n)
+        self._kernel.gravity(np.asarray(q, dtype=float), g)
+        return g
 
     def feedforward_effort(self, q: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray) -> np.ndarray:
         """The effort to send beside HEBI's position/velocity set-points (the module closes the PID):
@@ -216,101 +200,28 @@ class TorqueController:
         effort depends on the measured q only. Bad input as in :meth:`compute`: a non-finite q gives
         gravity at the last good q, a non-finite reference gravity at q (HEBI holds its own set-point).
         Returns a buffer refilled on every call."""
-        self._check("q", q)
-        self._check("dq_ref", dq_ref)
-        self._check("ddq_ref", ddq_ref)
-        if not _finite(q):
-            self.counters.bad_state += 1
-            return self._safe_hold()
-        np.copyto(self._last_q, q)
-        self._has_good_state = True
-        if not (_finite(dq_ref) and _finite(ddq_ref)):
-            self.counters.bad_reference += 1
-            dq_ref = ddq_ref = self._zeros
-        model_terms = self._model_terms(q, dq_ref, ddq_ref)
-        self._saturate(
-            [t + b * d for t, b, d in zip(model_terms, self._friction(), dq_ref.tolist(), strict=True)]
-        )
+        flags = self._kernel.feedforward(q, dq_ref, ddq_ref)
+        if flags:
+            self._count(flags)
         return self._tau_view
 
     # ------------------------------------------------------------------ the control law
     def reset(self) -> None:
         """Clear the integrator and the last-good memory (e.g. on engage)."""
-        self._integral = [0.0] * self.n
-        self._has_good_state = False
-        self._has_good_reference = False
-        self.saturated.fill(False)
+        self._kernel.reset()
 
     @property
     def integral_torque(self) -> np.ndarray:
         """K_I ∫e dt, the integral term's current torque (a fresh array)."""
-        return self.config.ki * np.array(self._integral)
-
-    def _check(self, name: str, x: np.ndarray) -> None:
-        if getattr(x, "shape", None) != self._shape:
-            raise ValueError(f"{name} must be an array of shape ({self.n},), got {getattr(x, 'shape', x)!r}")
-
-    def _safe_hold(self) -> np.ndarray:
-        """Gravity compensation at the last good q (zero torque before any good state)."""
-        if self._has_good_state:
-            self._saturate(pin.computeGeneralizedGravity(self._model, self._data, self._last_q).tolist())
-        else:
-            self._tau.fill(0.0)
-        self.saturated.fill(False)
-        return self._tau_view
+        return self.config.ki * self._kernel.integral_state()
 
     def compute(
         self, q: np.ndarray, dq: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray
     ) -> np.ndarray:
-        """One cycle of the law in the module docstring: the saturated joint torque (N·m)."""
-        for name, x in (("q", q), ("dq", dq), ("q_ref", q_ref), ("dq_ref", dq_ref), ("ddq_ref", ddq_ref)):
-            if getattr(x, "shape", None) != self._shape:
-                self._check(name, x)
-        if not (_finite(q) and _finite(dq)):
-            self.counters.bad_state += 1
-            return self._safe_hold()
-        np.copyto(self._last_q, q)
-        self._has_good_state = True
-        if not (_finite(q_ref) and _finite(dq_ref) and _finite(ddq_ref)):
-            self.counters.bad_reference += 1
-            if not self._has_good_reference:
-                np.copyto(self._last_q_ref, q)
-            q_ref, dq_ref, ddq_ref = self._last_q_ref, self._zeros, self._zeros
-            integrate = False
-        else:
-            np.copyto(self._last_q_ref, q_ref)
-            self._has_good_reference = True
-            integrate = self.config.integral
+        """One cycle of the law in the module docstring: the saturated joint torque (N·m).
 
-        c = self.config
-        n, dt = self.n, self.dt
-        model_terms, friction = self._model_terms(q, dq, ddq_ref), self._friction()
-        kp, kd, limits, bounds = c.kp.tolist(), c.kd.tolist(), self._limit_values, self._integral_bound_values
-        ki = c.ki.tolist() if c.integral else [0.0] * n
-        dq_ref = dq_ref.tolist()
-        dq_ref_d = dq_ref if c.derivative_on_reference else [0.0] * n  # ė = q̇_ref − q̇, or −q̇
-        zone = math.inf if c.integral_zone is None else c.integral_zone
-        integral = self._integral
-        tau = [0.0] * n
-        saturated = [False] * n
-        for i, (qi, dqi, qri, x) in enumerate(
-            zip(q.tolist(), dq.tolist(), q_ref.tolist(), integral, strict=True)
-        ):
-            e = qri - qi
-            feedforward = model_terms[i] + friction[i] * dq_ref[i]
-            u = kp[i] * e + kd[i] * (dq_ref_d[i] - dqi) + feedforward + ki[i] * x
-            limit = limits[i]
-            tau[i] = t = limit if u > limit else (-limit if u < -limit else u)
-            # Anti-windup (module docstring): integrate unless e pushes a saturated output further out,
-            # and only inside the zone or when unwinding; then clamp |∫e|.
-            if integrate:
-                if (u - t) * e <= 0.0 and (abs(e) <= zone or e * x < 0.0):
-                    x += e * dt
-                bound = bounds[i]
-                integral[i] = bound if x > bound else (-bound if x < -bound else x)
-            saturated[i] = t != u
-        self._tau[:] = tau
-        self.saturated[:] = saturated
-        if True in saturated:
-            self.counters.saturated += 1
+        Raises ValueError naming the first argument that is not an array of one value per joint."""
+        flags = self._kernel.compute(q, dq, q_ref, dq_ref, ddq_ref)
+        if flags:
+            self._count(flags)
         return self._tau_view
