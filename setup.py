@@ -22,6 +22,7 @@ PREFIX = Path(spec.origin).resolve().parents[4]
 if not (PREFIX / "include" / "pinocchio").is_dir() or not (PREFIX / "include" / "eigen3").is_dir():
     raise RuntimeError(f"Pinocchio and Eigen headers not found under {PREFIX}: pip install pin cmeel-eigen")
 
+
 def kernel(name: str, libraries: list[str]) -> Pybind11Extension:
     """The extension ``wbc.<name>`` from ``wbc/<name>.cpp``, linked to ``libraries`` of the cmeel prefix."""
     return Pybind11Extension(
