@@ -132,6 +132,7 @@ def run_slave(
         station.tick(now)
         cycle_us.append(float(controller.output.compute_us[0]))
 
+    station.start()
     start = time.monotonic()
     with _stop_on_signals() as stop:
         try:

@@ -72,8 +72,14 @@ class SlaveStation:
         self.advance = advance
         self.feedback = SlaveFeedback()
         self.send_errors = 0
-        self.state = backend.read()
-        controller.reset(self.state)
+        self.start()
+
+    def start(self) -> None:
+        """Read the arm and seed the controller from it (``controller.reset``, which also primes its
+        solvers). The constructor does it; do it again right before cycle 0 when time has passed since:
+        a real arm may have moved, and set-up work (the recorder's tens of MB) has left the caches cold."""
+        self.state = self.backend.read()
+        self.controller.reset(self.state)
 
     def tick(self, now: float) -> None:
         sample = self.link.poll()
@@ -215,9 +221,12 @@ def run_sim(
             master_process = MasterProcess(job)
             start = clock() + START_DELAY_S
             master_process.start(start)
+            slave.start()
             while clock() < start:
                 pass
             pacer = RateKeeper(dt)
+        else:
+            slave.start()
         for k in range(n_cycles):
             sim_time[0] = k * dt
             if master is not None:
