@@ -1,6 +1,6 @@
-"""Builds the compiled kernels, ``wbc._ik_kernel`` (the IK) and ``wbc._torque_kernel`` (the torque law),
-against the C++ headers and libraries that the Pinocchio, coal, proxsuite and Eigen wheels install under
-their cmeel prefix.
+"""Builds the compiled kernels — ``wbc._ik_kernel`` (the IK), ``wbc._torque_kernel`` (the torque law) and
+``wbc._packet_kernel`` (the link's codec) — against the C++ headers and libraries that the Pinocchio,
+coal, proxsuite and Eigen wheels install under their cmeel prefix.
 
 Everything else about the package is in pyproject.toml. Build with the runtime wheels installed (the
 Makefile runs ``pip install --no-build-isolation``) so that the kernels link the very libraries Python
@@ -51,6 +51,7 @@ setup(
     ext_modules=[
         kernel("_ik_kernel", ["pinocchio_default", "pinocchio_collision", "coal", "boost_serialization"]),
         kernel("_torque_kernel", ["pinocchio_default", "boost_serialization"]),
+        kernel("_packet_kernel", []),
     ],
     cmdclass={"build_ext": build_ext},
 )

@@ -33,9 +33,9 @@ from __future__ import annotations
 
 import hmac
 import math
+import operator
 import struct
-import zlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag, StrEnum
 from typing import Any
@@ -44,6 +44,7 @@ import numpy as np
 
 from robots.interfaces import MasterSample
 from robots.rotations import rotation_defect
+from wbc import _packet_kernel
 
 MAGIC = 0x5754
 PROTOCOL_VERSION = 1
@@ -192,7 +193,9 @@ class PacketCodec:
     """Encodes and decodes the packets of one kind, with or without a shared HMAC key.
 
     ``encode`` writes into the codec's own preallocated buffer and returns a view of it (valid until
-    the next ``encode``); ``decode`` fills a caller-owned header and message in place.
+    the next ``encode``); ``decode`` fills a caller-owned header and message in place. The byte work
+    (packing, CRC-32, the checks in order) is one call of ``wbc._packet_kernel``
+    (wbc/_packet_kernel.cpp); the HMAC tag is Python's (OpenSSL's) HMAC-SHA256.
     """
 
     def __init__(self, kind: Kind, key: bytes | None = None, rotation_tol: float = 1e-6) -> None:
@@ -206,19 +209,20 @@ class PacketCodec:
         self._layout = _LAYOUTS[kind]
         self.size = packet_size(kind, self.key is not None)
         self._n_floats = sum(math.prod(shape) for _, shape in self._layout.arrays)
-        self._flags_offset = HEADER.size + 8 * self._n_floats
-        self._crc_offset = self._flags_offset + FLAGS.size
-        self._tag_offset = self._crc_offset + CRC.size
-        # (name, slice of the float payload, shape) per array; the body is header + floats + flags.
-        self._slices: list[tuple[str, slice, tuple[int, ...]]] = []
-        start = 0
-        for name, shape in self._layout.arrays:
-            stop = start + math.prod(shape)
-            self._slices.append((name, slice(start, stop), shape))
-            start = stop
-        self._rotation_slice = next((s for name, s, _ in self._slices if name == self._layout.rotation), None)
-        self._floats = struct.Struct(f"<{self._n_floats}d")
-        self._body = struct.Struct(HEADER.format + f"{self._n_floats}d" + FLAGS.format.lstrip("<"))
+        self._tag_offset = self.size - TAG_SIZE if self.key is not None else self.size
+        names = [name for name, _ in self._layout.arrays]
+        #: The message's payload arrays, in wire order, in one call.
+        self._fields = operator.attrgetter(*names)
+        self._kernel = _packet_kernel.PacketKernel(
+            MAGIC,
+            PROTOCOL_VERSION,
+            int(kind),
+            [math.prod(shape) for _, shape in self._layout.arrays],
+            names.index(self._layout.rotation) if self._layout.rotation is not None else -1,
+            rotation_tol,
+            self.key is not None,
+        )
+        self._header_values = np.zeros(5)  # seq, t_send, t_echo, t_hold, flags, as decode fills them
         self._tx = bytearray(self.size)
         self._tx_view = memoryview(self._tx)
 
@@ -234,36 +238,44 @@ class PacketCodec:
         Raises ValueError naming the field when the packet would be rejected by a receiver
         (wrong shape, NaN/inf, bad rotation, flags out of u32, sequence out of u32).
         """
-        if not (isinstance(seq, int) and 0 <= seq < SEQUENCE_MODULUS):
-            raise ValueError(f"seq: must be an int in [0, 2^32), got {seq!r}")
-        for name, value in (("t_send", t_send), ("t_echo", t_echo), ("t_hold", t_hold)):
-            if not math.isfinite(value):
-                raise ValueError(f"{name}: must be finite, got {value}")
         flags = getattr(msg, self._layout.flags)
-        if not (isinstance(flags, int) and 0 <= flags < SEQUENCE_MODULUS):
-            raise ValueError(f"{self._layout.flags}: must be an int in [0, 2^32), got {flags!r}")
-        floats: list[float] = []
-        for name, _, shape in self._slices:
-            value = getattr(msg, name)
-            if not (isinstance(value, np.ndarray) and value.shape == shape):
-                if np.shape(value) != shape:
-                    raise ValueError(f"{name}: expected shape {shape}, got {np.shape(value)}")
-                value = np.asarray(value, dtype=float)
-            floats += value.ravel().tolist()
-        reason = self._payload_reason(floats)
-        if reason is RejectReason.NONFINITE:
-            bad = next(name for name, s, _ in self._slices if not all(map(math.isfinite, floats[s])))
-            raise ValueError(f"{bad}: contains NaN or inf")
-        if reason is RejectReason.ROTATION:
-            name = self._layout.rotation
-            raise ValueError(f"{name}: not a proper rotation matrix (tolerance {self.rotation_tol})")
-        header = (MAGIC, PROTOCOL_VERSION, self.kind, seq, t_send, t_echo, t_hold)
-        self._body.pack_into(self._tx, 0, *header, *floats, flags)
-        CRC.pack_into(self._tx, self._crc_offset, zlib.crc32(self._tx_view[: self._crc_offset]))
+        try:
+            code = self._kernel.encode(self._tx, seq, t_send, t_echo, t_hold, self._fields(msg), flags)
+        except TypeError:  # an argument the kernel's signature refuses (e.g. seq < 0): named below
+            code = -1
+        if code != 0:
+            self._encode_slowly(msg, seq, (t_send, t_echo, t_hold), flags)
         if self.key is not None:
             tag = hmac.digest(self.key, self._tx_view[: self._tag_offset], "sha256")
             self._tx[self._tag_offset :] = tag[:TAG_SIZE]
         return self._tx_view
+
+    def _encode_slowly(self, msg: Any, seq: int, stamps: tuple[float, float, float], flags: Any) -> None:
+        """What the kernel refused: raise the ValueError naming the field, or encode ``msg``'s fields as
+        float64 arrays when they only had another type (lists, integers) of the right shape."""
+        if not (isinstance(seq, int) and 0 <= seq < SEQUENCE_MODULUS):
+            raise ValueError(f"seq: must be an int in [0, 2^32), got {seq!r}")
+        for name, value in zip(("t_send", "t_echo", "t_hold"), stamps, strict=True):
+            if not (isinstance(value, int | float) and math.isfinite(value)):
+                raise ValueError(f"{name}: must be finite, got {value}")
+        if not (isinstance(flags, int) and 0 <= flags < SEQUENCE_MODULUS):
+            raise ValueError(f"{self._layout.flags}: must be an int in [0, 2^32), got {flags!r}")
+        arrays = []
+        for name, shape in self._layout.arrays:
+            value = getattr(msg, name)
+            if np.shape(value) != shape:
+                raise ValueError(f"{name}: expected shape {shape}, got {np.shape(value)}")
+            arrays.append(np.ascontiguousarray(value, dtype=float).ravel())
+            if not np.all(np.isfinite(arrays[-1])):
+                raise ValueError(f"{name}: contains NaN or inf")
+        if self._layout.rotation is not None:
+            names = [name for name, _ in self._layout.arrays]
+            if rotation_defect(arrays[names.index(self._layout.rotation)]) > self.rotation_tol:
+                name = self._layout.rotation
+                raise ValueError(f"{name}: not a proper rotation matrix (tolerance {self.rotation_tol})")
+        code = self._kernel.encode(self._tx, seq, *map(float, stamps), tuple(arrays), flags)
+        if code != 0:
+            raise AssertionError(f"the packet kernel refused a checked message (reason {code})")
 
     def decode(
         self, data: bytes | bytearray | memoryview, header: PacketHeader | None = None, out: Any = None
@@ -272,60 +284,51 @@ class PacketCodec:
 
         Raises PacketError with the first failed check; ``header`` and ``out`` are then untouched.
         """
-        n = len(data)
-        if n < HEADER.size:
-            raise PacketError(RejectReason.SIZE, f"{n} B is shorter than the {HEADER.size} B header")
-        magic, version, kind, seq, t_send, t_echo, t_hold = HEADER.unpack_from(data)
-        if magic != MAGIC:
-            raise PacketError(RejectReason.MAGIC, f"0x{magic:04x}")
-        if version != PROTOCOL_VERSION:
-            raise PacketError(RejectReason.VERSION, f"{version}, this end speaks {PROTOCOL_VERSION}")
-        if kind != self.kind:
-            raise PacketError(RejectReason.KIND, f"{kind}, expected {self.kind.name}")
-        if n != self.size:
-            if self.key is not None and n == self.size - TAG_SIZE:
-                raise PacketError(RejectReason.AUTH, "no tag, but this end has a key")
-            if self.key is None and n == self.size + TAG_SIZE:
-                raise PacketError(RejectReason.AUTH, "tagged, but this end has no key")
-            raise PacketError(RejectReason.SIZE, f"{n} B, expected {self.size} B")
-        view = memoryview(data)
-        (crc,) = CRC.unpack_from(view, self._crc_offset)
-        if zlib.crc32(view[: self._crc_offset]) != crc:
-            raise PacketError(RejectReason.CHECKSUM)
-        if self.key is not None:
-            tag = hmac.digest(self.key, view[: self._tag_offset], "sha256")[:TAG_SIZE]
-            if not hmac.compare_digest(tag, view[self._tag_offset :]):
-                raise PacketError(RejectReason.AUTH, "tag mismatch")
-        if not (math.isfinite(t_send) and math.isfinite(t_echo) and math.isfinite(t_hold)):
-            raise PacketError(RejectReason.NONFINITE, "timestamp")
-        floats = self._floats.unpack_from(view, HEADER.size)
-        reason = self._payload_reason(floats)
-        if reason is not None:
-            raise PacketError(reason)
-        header = PacketHeader() if header is None else header
         out = self.new_message() if out is None else out
+        tag = None
+        if self.key is not None and len(data) == self.size:
+            tag = hmac.digest(self.key, memoryview(data)[: self._tag_offset], "sha256")[:TAG_SIZE]
+        code = self._kernel.decode(data, self._header_values, self._fields(out), tag)
+        if code != 0:
+            raise self._decode_error(_REASONS[code], data)
+        seq, t_send, t_echo, t_hold, flags = self._header_values.tolist()
+        header = PacketHeader() if header is None else header
         header.kind, header.seq, header.t_send, header.t_echo, header.t_hold = (
             self.kind,
-            seq,
+            int(seq),
             t_send,
             t_echo,
             t_hold,
         )
         out.t = t_send
-        for name, s, shape in self._slices:
-            if len(shape) == 1:
-                getattr(out, name)[:] = floats[s]
-            else:
-                getattr(out, name).flat = floats[s]
-        (flags,) = FLAGS.unpack_from(view, self._flags_offset)
-        setattr(out, self._layout.flags, flags)
+        setattr(out, self._layout.flags, int(flags))
         return header, out
 
-    def _payload_reason(self, floats: Sequence[float]) -> RejectReason | None:
-        """NONFINITE unless every float is finite; ROTATION unless the 3×3 block is proper orthonormal."""
-        if not all(map(math.isfinite, floats)):
-            return RejectReason.NONFINITE
-        if self._rotation_slice is not None:
-            if rotation_defect(floats[self._rotation_slice]) > self.rotation_tol:
-                return RejectReason.ROTATION
-        return None
+    def _decode_error(self, reason: RejectReason, data: bytes | bytearray | memoryview) -> PacketError:
+        """The PacketError of a refused datagram, with what was wrong where it can be said."""
+        n = len(data)
+        if reason is RejectReason.SIZE and n < HEADER.size:
+            return PacketError(reason, f"{n} B is shorter than the {HEADER.size} B header")
+        if reason in (RejectReason.CHECKSUM, RejectReason.ROTATION):
+            return PacketError(reason)
+        if reason is RejectReason.NONFINITE:
+            return PacketError(reason, "a timestamp or payload value is NaN or inf")
+        magic, version, kind, *_ = HEADER.unpack_from(data)
+        if n == self.size:
+            auth = "tag mismatch"
+        elif self.key is not None:
+            auth = "no tag, but this end has a key"
+        else:
+            auth = "tagged, but this end has no key"
+        details = {
+            RejectReason.MAGIC: f"0x{magic:04x}",
+            RejectReason.VERSION: f"{version}, this end speaks {PROTOCOL_VERSION}",
+            RejectReason.KIND: f"{kind}, expected {self.kind.name}",
+            RejectReason.SIZE: f"{n} B, expected {self.size} B",
+            RejectReason.AUTH: auth,
+        }
+        return PacketError(reason, details.get(reason, ""))
+
+
+#: The kernel's reason codes (wbc/_packet_kernel.cpp) in RejectReason order; 0 is a valid packet.
+_REASONS = (None, *RejectReason)

@@ -1,0 +1,230 @@
+// The packet codec's per-packet work in C++ (wbc/packets.py documents the wire format and wraps this).
+//
+// encode: header + float payload + flags packed little-endian, then the CRC-32 of every byte before it;
+// decode: the checks of the module docstring in its order (size, magic, version, kind, checksum, tag,
+// finiteness, rotation), then the fields, written only when every check passed. The HMAC tag itself is
+// computed by Python's hmac (OpenSSL); the kernel compares it in constant time at its place in the order.
+
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include <array>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <vector>
+
+namespace py = pybind11;
+
+namespace {
+
+/// RejectReason order of wbc.packets (0: valid).
+enum Reason : int {
+  kValid = 0,
+  kSize,
+  kMagic,
+  kVersion,
+  kKind,
+  kChecksum,
+  kAuth,
+  kNonFinite,
+  kRotation,
+};
+
+constexpr int kHeaderSize = 32;  // u16 magic, u8 version, u8 kind, u32 seq, 3 × f64 stamps
+constexpr int kTagSize = 16;
+
+/// zlib's CRC-32 (reflected, polynomial 0xEDB88320, initial and final XOR 0xFFFFFFFF).
+class Crc32 {
+ public:
+  Crc32() {
+    for (std::uint32_t n = 0; n < 256; ++n) {
+      std::uint32_t c = n;
+      for (int k = 0; k < 8; ++k) c = (c & 1) ? 0xEDB88320u ^ (c >> 1) : c >> 1;
+      table_[n] = c;
+    }
+  }
+  std::uint32_t operator()(const std::uint8_t* data, std::size_t n) const {
+    std::uint32_t c = 0xFFFFFFFFu;
+    for (std::size_t i = 0; i < n; ++i) c = table_[(c ^ data[i]) & 0xFF] ^ (c >> 8);
+    return c ^ 0xFFFFFFFFu;
+  }
+
+ private:
+  std::array<std::uint32_t, 256> table_{};
+};
+
+template <typename T>
+T load(const std::uint8_t* p) {  // little-endian host (x86-64, aarch64)
+  T value;
+  std::memcpy(&value, p, sizeof(T));
+  return value;
+}
+
+template <typename T>
+void store(std::uint8_t* p, T value) {
+  std::memcpy(p, &value, sizeof(T));
+}
+
+/// max(max |RᵀR − I|, |det R − 1|) of nine row-major entries (robots.rotations.rotation_defect).
+double rotation_defect(const double* r) {
+  const double a = r[0], b = r[1], c = r[2], d = r[3], e = r[4], f = r[5], g = r[6], h = r[7], i = r[8];
+  const double det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g);
+  const double terms[] = {std::abs(a * a + d * d + g * g - 1.0), std::abs(b * b + e * e + h * h - 1.0),
+                          std::abs(c * c + f * f + i * i - 1.0), std::abs(a * b + d * e + g * h),
+                          std::abs(a * c + d * f + g * i),       std::abs(b * c + e * f + h * i),
+                          std::abs(det - 1.0)};
+  double worst = 0.0;
+  for (double t : terms) worst = t > worst ? t : worst;
+  return worst;
+}
+
+class PacketKernel {
+ public:
+  /// ``sizes``: the float count of each payload array in order; ``rotation_array``: the index of the
+  /// 3×3 rotation among them, or −1.
+  PacketKernel(int magic, int version, int kind, std::vector<int> sizes, int rotation_array, double rotation_tol,
+               bool keyed)
+      : magic_(magic), version_(version), kind_(kind), sizes_(std::move(sizes)), rotation_tol_(rotation_tol),
+        keyed_(keyed) {
+    for (std::size_t k = 0; k < sizes_.size(); ++k) {
+      if (static_cast<int>(k) == rotation_array) rotation_offset_ = n_floats_;
+      n_floats_ += sizes_[k];
+    }
+    flags_offset_ = kHeaderSize + 8 * n_floats_;
+    crc_offset_ = flags_offset_ + 4;
+    size_ = crc_offset_ + 4 + (keyed_ ? kTagSize : 0);
+    floats_.resize(n_floats_);
+  }
+
+  int size() const { return size_; }
+
+  /// Pack into ``out`` (a writable buffer of size() bytes, the tag left to the caller). Returns 0, or
+  /// nothing written and kSize (an array is not a C-contiguous float64 array of its field's size),
+  /// kNonFinite (a stamp or payload value is NaN/inf) or kRotation (not a proper rotation).
+  int encode(const py::buffer& out, std::uint32_t seq, double t_send, double t_echo, double t_hold,
+             const py::tuple& arrays, std::uint32_t flags) {
+    if (!gather(arrays)) return kSize;
+    if (!(std::isfinite(t_send) && std::isfinite(t_echo) && std::isfinite(t_hold))) return kNonFinite;
+    const int reason = payload_reason(floats_.data());
+    if (reason != kValid) return reason;
+    py::buffer_info info = out.request(true);
+    if (info.size * info.itemsize != size_) throw std::invalid_argument("encode: the buffer has the wrong size");
+    auto* p = static_cast<std::uint8_t*>(info.ptr);
+    store<std::uint16_t>(p, static_cast<std::uint16_t>(magic_));
+    p[2] = static_cast<std::uint8_t>(version_);
+    p[3] = static_cast<std::uint8_t>(kind_);
+    store<std::uint32_t>(p + 4, seq);
+    store<double>(p + 8, t_send);
+    store<double>(p + 16, t_echo);
+    store<double>(p + 24, t_hold);
+    std::memcpy(p + kHeaderSize, floats_.data(), 8 * n_floats_);
+    store<std::uint32_t>(p + flags_offset_, flags);
+    store<std::uint32_t>(p + crc_offset_, crc_(p, crc_offset_));
+    return kValid;
+  }
+
+  /// Check ``data`` in the documented order; on success fill ``header`` (seq, t_send, t_echo, t_hold,
+  /// flags as float64) and the payload arrays. Returns the first failed Reason (nothing written then).
+  /// ``tag`` is the expected HMAC tag (keyed codecs, given when the size is right) or None.
+  int decode(const py::buffer& data, const py::array& header, const py::tuple& arrays, const py::object& tag) {
+    py::buffer_info info = data.request();
+    const auto* p = static_cast<const std::uint8_t*>(info.ptr);
+    const py::ssize_t n = info.size * info.itemsize;
+    if (n < kHeaderSize) return kSize;
+    if (load<std::uint16_t>(p) != magic_) return kMagic;
+    if (p[2] != version_) return kVersion;
+    if (p[3] != kind_) return kKind;
+    if (n != size_) {
+      if ((keyed_ && n == size_ - kTagSize) || (!keyed_ && n == size_ + kTagSize)) return kAuth;
+      return kSize;
+    }
+    if (crc_(p, crc_offset_) != load<std::uint32_t>(p + crc_offset_)) return kChecksum;
+    if (keyed_) {
+      if (tag.is_none()) throw std::invalid_argument("decode: a keyed codec needs the expected tag");
+      const std::string expected = tag.cast<std::string>();
+      if (expected.size() != kTagSize) throw std::invalid_argument("decode: the tag must have 16 bytes");
+      unsigned difference = 0;  // constant time: every byte compared
+      for (int k = 0; k < kTagSize; ++k)
+        difference |= static_cast<unsigned>(static_cast<std::uint8_t>(expected[k]) ^ p[crc_offset_ + 4 + k]);
+      if (difference != 0) return kAuth;
+    }
+    const double t_send = load<double>(p + 8), t_echo = load<double>(p + 16), t_hold = load<double>(p + 24);
+    if (!(std::isfinite(t_send) && std::isfinite(t_echo) && std::isfinite(t_hold))) return kNonFinite;
+    std::memcpy(floats_.data(), p + kHeaderSize, 8 * n_floats_);
+    const int reason = payload_reason(floats_.data());
+    if (reason != kValid) return reason;
+    double* values = writable(header, 5, "header");
+    std::vector<double*> targets(sizes_.size());
+    if (static_cast<std::size_t>(py::len(arrays)) != sizes_.size())
+      throw std::invalid_argument("decode: one array per payload field");
+    for (std::size_t k = 0; k < sizes_.size(); ++k)
+      targets[k] = writable(arrays[k], sizes_[k], "payload array");
+    values[0] = load<std::uint32_t>(p + 4);
+    values[1] = t_send;
+    values[2] = t_echo;
+    values[3] = t_hold;
+    values[4] = load<std::uint32_t>(p + flags_offset_);
+    const double* source = floats_.data();
+    for (std::size_t k = 0; k < sizes_.size(); ++k) {
+      std::memcpy(targets[k], source, 8 * sizes_[k]);
+      source += sizes_[k];
+    }
+    return kValid;
+  }
+
+ private:
+  static bool is_float_array(const py::handle& object, int size) {
+    if (!py::isinstance<py::array_t<double>>(object)) return false;
+    const auto array = py::reinterpret_borrow<py::array>(object);
+    return (array.flags() & py::array::c_style) && array.size() == size;
+  }
+
+  static double* writable(const py::handle& object, int size, const char* name) {
+    if (!is_float_array(object, size))
+      throw std::invalid_argument(std::string("decode: ") + name + " must be a C-contiguous float64 array of " +
+                                  std::to_string(size) + " values");
+    return static_cast<double*>(py::reinterpret_borrow<py::array>(object).mutable_data());
+  }
+
+  /// Copy the payload arrays into floats_; false if one is not a float64 array of its field's size.
+  bool gather(const py::tuple& arrays) {
+    if (static_cast<std::size_t>(py::len(arrays)) != sizes_.size()) return false;
+    double* target = floats_.data();
+    for (std::size_t k = 0; k < sizes_.size(); ++k) {
+      if (!is_float_array(arrays[k], sizes_[k])) return false;
+      std::memcpy(target, py::reinterpret_borrow<py::array>(arrays[k]).data(), 8 * sizes_[k]);
+      target += sizes_[k];
+    }
+    return true;
+  }
+
+  int payload_reason(const double* floats) const {
+    for (int k = 0; k < n_floats_; ++k)
+      if (!std::isfinite(floats[k])) return kNonFinite;
+    if (rotation_offset_ >= 0 && rotation_defect(floats + rotation_offset_) > rotation_tol_) return kRotation;
+    return kValid;
+  }
+
+  int magic_, version_, kind_;
+  std::vector<int> sizes_;
+  int n_floats_ = 0, rotation_offset_ = -1, flags_offset_ = 0, crc_offset_ = 0, size_ = 0;
+  double rotation_tol_;
+  bool keyed_;
+  std::vector<double> floats_;
+  Crc32 crc_;
+};
+
+}  // namespace
+
+PYBIND11_MODULE(_packet_kernel, m) {
+  m.doc() = "The packet codec's per-packet work (wbc/packets.py documents the wire format).";
+  m.attr("TAG_SIZE") = kTagSize;
+  py::class_<PacketKernel>(m, "PacketKernel")
+      .def(py::init<int, int, int, std::vector<int>, int, double, bool>(), py::arg("magic"), py::arg("version"),
+           py::arg("kind"), py::arg("sizes"), py::arg("rotation_array"), py::arg("rotation_tol"), py::arg("keyed"))
+      .def_property_readonly("size", &PacketKernel::size)
+      .def("encode", &PacketKernel::encode)
+      .def("decode", &PacketKernel::decode);
+}
