@@ -151,17 +151,15 @@ class TeleopController:
     def reset(self, state: ArmState) -> None:
         """Seed every stage from the measured state: the first reference is where the arm is.
 
-        The IK and the smoother then run one discarded step from there and are reset again: a solver's
-        first call ever first-touches its memory (the IK's took 0.2–0.4 ms, the smoother's 0.05, in the
-        paced session), which cycle 0 would otherwise pay inside its period."""
+        The IK then solves one discarded step from there and is reset again: its first call ever
+        first-touches its memory (0.2–0.4 ms in the paced session), which cycle 0 would otherwise pay
+        inside its period."""
         self.reference.update(state.q)
         self.posture_task.set_target(state.q)
         tool = self._tool_pose(self._anchor, self.reference.q)
         self.pose_task.set_target(tool.translation, tool.rotation)
         self.ik.solve(self.reference, self.dt)
         self.ik.reset()
-        self.smoother.reset(state.q)
-        self.smoother.update(state.q)
         self.smoother.reset(state.q)
         self.torque.reset()
         self.retargeter.reset()
