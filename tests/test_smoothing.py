@@ -344,3 +344,21 @@ def test_target_velocity_removes_the_lag_of_a_steady_ramp():
     braking = v**2 / (2 * a) + v * a / (2 * j)
     assert np.all(lags[False] > 0.5 * braking)  # a rest target lags by the order of the braking distance
     assert np.all(np.abs(lags[True]) < 2 * v * DT)  # with the velocity it rides the ramp
+
+
+def test_target_velocity_is_clipped_to_the_limits_and_a_bad_one_is_refused_or_ignored():
+    """A target velocity past v_max plans as v_max; a non-finite one as a rest target; one of the wrong
+    length is a ValueError that leaves the smoother as it was."""
+    limits = joint_limits()
+    smoother = ReferenceSmoother(DT, limits)
+    q0 = np.zeros(6)
+    smoother.reset(q0)
+    smoother.update(q0 + 0.5, 10 * limits.velocity)
+    np.testing.assert_array_equal(smoother._input.target_velocity, limits.velocity)
+    smoother.update(q0 + 0.5, np.full(6, np.nan))
+    np.testing.assert_array_equal(smoother._input.target_velocity, np.zeros(6))
+    before = smoother.reference.q.copy()
+    with pytest.raises(ValueError, match="dq_target"):
+        smoother.update(q0 - 0.5, np.zeros(5))
+    np.testing.assert_array_equal(smoother._input.target_position, q0 + 0.5)
+    np.testing.assert_array_equal(smoother.reference.q, before)

@@ -91,7 +91,6 @@ class ReferenceSmoother:
         self._stop_input.control_interface = ruckig.ControlInterface.Velocity
         self._stop_input.target_velocity = np.zeros(self.dof)
         self._stop_input.target_acceleration = np.zeros(self.dof)
-        self._target_velocity = np.zeros(self.dof)
         self._rest = [0.0] * self.dof
         self._seeded = False
         self._planned_duration = 0.0
@@ -118,6 +117,7 @@ class ReferenceSmoother:
             raise ValueError(f"limits has {limits.dof} joints, the smoother {self.dof}")
         self.limits = limits
         self._lower = limits.position_lower.tolist()
+        self._vmax = limits.velocity.tolist()
         self._upper = limits.position_upper.tolist()
         for params in (self._input, self._stop_input):
             params.max_velocity = limits.velocity
@@ -180,6 +180,13 @@ class ReferenceSmoother:
             q_target = np.asarray(q_target, dtype=float)
             if q_target.shape != (self.dof,):
                 raise ValueError(f"q_target has shape {q_target.shape}, expected ({self.dof},)")
+        velocity = self._rest
+        if dq_target is not None:
+            values = np.asarray(dq_target, dtype=float).reshape(-1).tolist()
+            if len(values) != self.dof:
+                raise ValueError(f"dq_target has {len(values)} values, expected {self.dof}")
+            if all(map(math.isfinite, values)):
+                velocity = [max(-v, min(x, v)) for x, v in zip(values, self._vmax, strict=True)]
         # Ruckig's binding takes a list about ten times faster than an array.
         target = q_target.tolist()
         accepted = False
@@ -190,12 +197,9 @@ class ReferenceSmoother:
         else:
             self._input.target_position = target
             accepted = True
-        if accepted and dq_target is not None and np.all(np.isfinite(dq_target)):
-            vmax = self.limits.velocity
-            np.clip(dq_target, -vmax, vmax, out=self._target_velocity)
-            self._input.target_velocity = self._target_velocity.tolist()
-        else:
-            self._input.target_velocity = self._rest
+        if not accepted:
+            velocity = self._rest
+        self._input.target_velocity = velocity
         try:
             result = self._otg.update(self._input, self._output)
         except (ruckig.RuckigError, ValueError) as error:
