@@ -1,6 +1,7 @@
-"""Builds the compiled kernels — ``wbc._ik_kernel`` (the IK), ``wbc._torque_kernel`` (the torque law) and
-``wbc._packet_kernel`` (the link's codec) — against the C++ headers and libraries that the Pinocchio,
-coal, proxsuite and Eigen wheels install under their cmeel prefix.
+"""Builds the compiled kernels — ``wbc._ik_kernel`` (the IK), ``wbc._torque_kernel`` (the torque law),
+``wbc._packet_kernel`` (the link's codec) and ``retarget._retarget_kernel`` (the sample gate and the
+pose map) — against the C++ headers and libraries that the Pinocchio, coal, proxsuite and Eigen wheels
+install under their cmeel prefix.
 
 Everything else about the package is in pyproject.toml. Build with the runtime wheels installed (the
 Makefile runs ``pip install --no-build-isolation``) so that the kernels link the very libraries Python
@@ -24,10 +25,12 @@ if not (PREFIX / "include" / "pinocchio").is_dir() or not (PREFIX / "include" / 
 
 
 def kernel(name: str, libraries: list[str]) -> Pybind11Extension:
-    """The extension ``wbc.<name>`` from ``wbc/<name>.cpp``, linked to ``libraries`` of the cmeel prefix."""
+    """The extension ``name`` (``package._kernel``) from its ``.cpp``, linked to ``libraries`` of the
+    cmeel prefix; kernels include shared headers from the project root (``robots/mat3.hpp``)."""
     return Pybind11Extension(
-        f"wbc.{name}",
-        [f"wbc/{name}.cpp"],
+        name,
+        [name.replace(".", "/") + ".cpp"],
+        include_dirs=["."],
         cxx_std=17,
         define_macros=[
             ("NDEBUG", None),
@@ -49,9 +52,10 @@ def kernel(name: str, libraries: list[str]) -> Pybind11Extension:
 
 setup(
     ext_modules=[
-        kernel("_ik_kernel", ["pinocchio_default", "pinocchio_collision", "coal", "boost_serialization"]),
-        kernel("_torque_kernel", ["pinocchio_default", "boost_serialization"]),
-        kernel("_packet_kernel", []),
+        kernel("wbc._ik_kernel", ["pinocchio_default", "pinocchio_collision", "coal", "boost_serialization"]),
+        kernel("wbc._torque_kernel", ["pinocchio_default", "boost_serialization"]),
+        kernel("wbc._packet_kernel", []),
+        kernel("retarget._retarget_kernel", []),
     ],
     cmdclass={"build_ext": build_ext},
 )

@@ -29,15 +29,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from retarget import _retarget_kernel
 from retarget.alignment import FrameAlignment, OrientationMode
 from retarget.clutch import Clutch, ClutchEvent
 from retarget.sample_gate import SampleCounters, SampleGate
 from robots import mat3
 from robots.interfaces import MasterSample
-from robots.mat3 import Mat3, Vec3
 
-#: Below this |z_s0 × z_t| the tool-axis swing is treated as the identity or a half turn.
-_PARALLEL_EPS = 1e-12
+#: The kernel's codes of the orientation modes (retarget/_retarget_kernel.cpp).
+_MODES = {OrientationMode.FULL: 0, OrientationMode.POSITION: 1, OrientationMode.TOOL_AXIS: 2}
 
 
 @dataclass
@@ -60,28 +60,6 @@ class PoseTarget(Pose):
     just_engaged: bool = False
 
 
-def swing_rotation(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking unit vector a to unit vector b (Rodrigues), into ``out``.
-
-    With k = a × b and c = a·b: R = I + [k]× + [k]×² / (1 + c). For b = −a (c → −1) the half turn
-    R = 2 u uᵀ − I about a unit u ⟂ a is used.
-    """
-    k = np.cross(a, b)
-    c = float(np.dot(a, b))
-    if c < 0.0 and float(np.dot(k, k)) < _PARALLEL_EPS:
-        u = np.cross(a, (1.0, 0.0, 0.0) if abs(a[0]) < 0.9 else (0.0, 1.0, 0.0))
-        u /= np.linalg.norm(u)
-        np.outer(u, u, out=out)
-        out *= 2.0
-        out[np.diag_indices(3)] -= 1.0
-        return out
-    out[:] = ((0.0, -k[2], k[1]), (k[2], 0.0, -k[0]), (-k[1], k[0], 0.0))
-    kx2 = out @ out
-    out += kx2 / (1.0 + c)
-    out[np.diag_indices(3)] += 1.0
-    return out
-
-
 class PoseRetargeter:
     """Turns the master's stylus pose into an end-effector target for the slave (see module doc).
 
@@ -94,15 +72,12 @@ class PoseRetargeter:
         self.clutch = Clutch(gate if gate is not None else SampleGate())
         self.gate = self.clutch.gate
         self.target = PoseTarget()
-        self._target_rotation = self.target.rotation.reshape(9)  # a view: the entries row-major
-        # The anchor, captured at every engagement (see _engage).
-        self._master_p0: Vec3 = (0.0, 0.0, 0.0)
-        self._slave_p0: Vec3 = (0.0, 0.0, 0.0)
+        # The anchor, captured at every engagement (see _engage): p_m0, p_s0, C · R_s0 (row-major) and
+        # C · z_s0, with C = R_m0ᵀ · R_rmᵀ; the kernel reads it every cycle.
+        self._anchor = np.zeros(18)
+        self._anchor[6:15] = mat3.IDENTITY
+        self._anchor[17] = 1.0
         self._slave_R0 = np.eye(3)
-        self._rotation_factor: Mat3 = mat3.IDENTITY  # C · R_s0, C = R_m0ᵀ · R_rmᵀ
-        self._axis_factor: Vec3 = (0.0, 0.0, 1.0)  # C · z_s0
-        self._tool_axis = np.zeros(3)
-        self._swing = np.eye(3)
 
     @property
     def counters(self) -> SampleCounters:
@@ -137,37 +112,32 @@ class PoseRetargeter:
         """Capture the anchor. The FULL map factors as R_t = R_rm · R_m · (C · R_s0) with the
         engagement's C = R_m0ᵀ · R_rmᵀ, and the tool axis it moves z_s0 to as R_rm · R_m · (C · z_s0),
         so each cycle costs two products."""
-        self._master_p0 = tuple(sample.position.tolist())
-        self._slave_p0 = tuple(np.asarray(slave_pose.position, dtype=float).tolist())
         self._slave_R0[:] = slave_pose.rotation
         master_r0 = mat3.orthonormalize(sample.rotation.ravel().tolist())
         c = mat3.matmul(mat3.transpose(master_r0), mat3.transpose(self.alignment.rotation_entries))
         slave_r0 = self._slave_R0.ravel().tolist()
-        self._rotation_factor = mat3.matmul(c, slave_r0)
-        self._axis_factor = mat3.matvec(c, slave_r0[2::3])
+        anchor = self._anchor
+        anchor[0:3] = sample.position
+        anchor[3:6] = slave_pose.position
+        anchor[6:15] = mat3.matmul(c, slave_r0)
+        anchor[15:18] = mat3.matvec(c, slave_r0[2::3])
         self.target.position[:] = slave_pose.position
         self.target.rotation[:] = slave_pose.rotation
 
     def _follow(self, sample: MasterSample) -> None:
-        alignment = self.alignment
-        target = self.target
-        (x, y, z), (x0, y0, z0) = sample.position.tolist(), self._master_p0
-        dx, dy, dz = alignment.map_displacement((x - x0, y - y0, z - z0))
-        sx, sy, sz = self._slave_p0
-        position = target.position
-        position[0], position[1], position[2] = sx + dx, sy + dy, sz + dz
-        mode = alignment.orientation_mode
-        if mode is OrientationMode.POSITION:
-            target.rotation[:] = self._slave_R0
-            return
-        master_r = mat3.orthonormalize(sample.rotation.ravel().tolist())
-        aligned = mat3.matmul(alignment.rotation_entries, master_r)  # R_rm · R_m
-        if mode is OrientationMode.TOOL_AXIS:
-            self._tool_axis[:] = mat3.matvec(aligned, self._axis_factor)  # ΔR_r · z_s0
-            swing_rotation(self._slave_R0[:, 2], self._tool_axis, out=self._swing)
-            np.matmul(self._swing, self._slave_R0, out=target.rotation)
-            return
-        self._target_rotation[:] = mat3.matmul(aligned, self._rotation_factor)
+        """The engaged map of the module docstring, one kernel call: p_t and R_t into the target."""
+        alignment, target = self.alignment, self.target
+        _retarget_kernel.follow(
+            _MODES[alignment.orientation_mode],
+            sample.position,
+            sample.rotation,
+            self._anchor,
+            alignment.rotation,
+            alignment.position_scale,
+            self._slave_R0,
+            target.position,
+            target.rotation,
+        )
 
 
 def _check_pose(pose: Pose) -> None:

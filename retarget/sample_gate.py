@@ -10,8 +10,8 @@ import enum
 import math
 from dataclasses import dataclass
 
+from retarget import _retarget_kernel
 from robots.interfaces import MasterSample
-from robots.rotations import rotation_defect
 
 #: |p| bound (m) on the stylus position in the Touch base frame: the usable workspace is
 #: ≈ 160 × 120 × 70 mm around an origin near its middle, so anything past 0.5 m is corrupt.
@@ -101,22 +101,19 @@ class SampleGate:
         return True
 
     def _rejection(self, sample: MasterSample) -> Rejection | None:
-        t = sample.t
-        position = sample.position.tolist()
-        rotation = sample.rotation.ravel().tolist()
-        joints = sample.joint_angles.tolist()
-        # NaN and ±inf survive a sum (inf − inf is NaN); finite entries only overflow it past 1e308.
-        if not (math.isfinite(t) and math.isfinite(sum(position) + sum(rotation) + sum(joints))):
-            return Rejection.NON_FINITE
-        if (
-            sum([p * p for p in position]) > self.max_position_norm**2
-            or max(map(abs, joints)) > self.max_joint_angle
-        ):
-            return Rejection.OUT_OF_RANGE
-        if self.check_rotation and rotation_defect(rotation) > self.rotation_tolerance:
-            return Rejection.BAD_ROTATION
-        if t < self._last_t:
-            return Rejection.STALE
-        if t == self._last_t:
-            return Rejection.DUPLICATE
-        return None
+        code = _retarget_kernel.rejection(
+            sample.t,
+            self._last_t,
+            sample.position,
+            sample.rotation,
+            sample.joint_angles,
+            self.max_position_norm,
+            self.max_joint_angle,
+            self.rotation_tolerance,
+            self.check_rotation,
+        )
+        return _REJECTIONS[code]
+
+
+#: The kernel's codes (retarget/_retarget_kernel.cpp) in Rejection order; 0 admits the sample.
+_REJECTIONS = (None, *Rejection)

@@ -16,9 +16,9 @@ from retarget import (
     PoseRetargeter,
     Rejection,
     SampleGate,
+    _retarget_kernel,
     rotation_defect,
 )
-from retarget.pose_retargeter import swing_rotation
 from robots.interfaces import BUTTON_AUX, BUTTON_CLUTCH, MasterSample
 
 S = 2.5  # default position scale
@@ -231,11 +231,26 @@ def test_tool_axis_mode_ignores_a_pure_twist_about_the_mapped_tool_axis():
 def test_swing_rotation_handles_parallel_and_antiparallel_axes():
     out = np.zeros((3, 3))
     for a in (np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]), np.array([0.6, 0.0, 0.8])):
-        np.testing.assert_allclose(swing_rotation(a, a, out), np.eye(3), atol=1e-15)
-        r = swing_rotation(a, -a, out)
-        np.testing.assert_allclose(r @ a, -a, atol=1e-12)
-        np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-12)
-        assert np.linalg.det(r) == pytest.approx(1.0)
+        _retarget_kernel.swing(a, a, out)
+        np.testing.assert_allclose(out, np.eye(3), atol=1e-15)
+        _retarget_kernel.swing(a, -a, out)
+        np.testing.assert_allclose(out @ a, -a, atol=1e-12)
+        np.testing.assert_allclose(out.T @ out, np.eye(3), atol=1e-12)
+        assert np.linalg.det(out) == pytest.approx(1.0)
+
+
+def test_swing_rotation_is_the_smallest_turn_between_the_axes():
+    """R a = b, about the axis a × b, by the angle between them (Rodrigues' formula against the geometry,
+    on random pairs)."""
+    rng = np.random.default_rng(11)
+    out = np.zeros((3, 3))
+    for _ in range(50):
+        a, b = (v / np.linalg.norm(v) for v in rng.normal(size=(2, 3)))
+        _retarget_kernel.swing(a, b, out)
+        np.testing.assert_allclose(out @ a, b, atol=1e-12)
+        axis = np.cross(a, b) / np.linalg.norm(np.cross(a, b))
+        np.testing.assert_allclose(out @ axis, axis, atol=1e-12)  # the axis is fixed
+        assert rotation_angle(out) == pytest.approx(np.arccos(np.clip(a @ b, -1, 1)), abs=1e-9)
 
 
 # --- PoseRetargeter: clutch ---------------------------------------------------------------------------

@@ -15,6 +15,8 @@
 #include <cstring>
 #include <vector>
 
+#include "robots/mat3.hpp"
+
 namespace py = pybind11;
 
 namespace {
@@ -65,19 +67,6 @@ T load(const std::uint8_t* p) {  // little-endian host (x86-64, aarch64)
 template <typename T>
 void store(std::uint8_t* p, T value) {
   std::memcpy(p, &value, sizeof(T));
-}
-
-/// max(max |RᵀR − I|, |det R − 1|) of nine row-major entries (robots.rotations.rotation_defect).
-double rotation_defect(const double* r) {
-  const double a = r[0], b = r[1], c = r[2], d = r[3], e = r[4], f = r[5], g = r[6], h = r[7], i = r[8];
-  const double det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g);
-  const double terms[] = {std::abs(a * a + d * d + g * g - 1.0), std::abs(b * b + e * e + h * h - 1.0),
-                          std::abs(c * c + f * f + i * i - 1.0), std::abs(a * b + d * e + g * h),
-                          std::abs(a * c + d * f + g * i),       std::abs(b * c + e * f + h * i),
-                          std::abs(det - 1.0)};
-  double worst = 0.0;
-  for (double t : terms) worst = t > worst ? t : worst;
-  return worst;
 }
 
 class PacketKernel {
@@ -203,7 +192,7 @@ class PacketKernel {
   int payload_reason(const double* floats) const {
     for (int k = 0; k < n_floats_; ++k)
       if (!std::isfinite(floats[k])) return kNonFinite;
-    if (rotation_offset_ >= 0 && rotation_defect(floats + rotation_offset_) > rotation_tol_) return kRotation;
+    if (rotation_offset_ >= 0 && mat3::rotation_defect(floats + rotation_offset_) > rotation_tol_) return kRotation;
     return kValid;
   }
 
