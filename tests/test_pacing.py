@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from wbc.machine_floor import run_floor, steal_seconds
+from wbc.machine_floor import calibrate_float_work, float_work, run_floor, steal_seconds
 from wbc.pacing import RateKeeper
 
 
@@ -58,6 +58,20 @@ def test_the_machine_floor_loop_counts_what_the_machine_costs_it() -> None:
     assert floor.steal_s is None or floor.steal_s >= 0.0
     with pytest.raises(ValueError, match="work_s"):
         run_floor(0.1, 2e-3)
+    with pytest.raises(ValueError, match="kind"):
+        run_floor(0.1, 1e-4, kind="sleep")
+
+
+def test_the_compute_floor_runs_fixed_float_work_scaled_to_the_time_asked() -> None:
+    """The compute floor's work is a fixed float sum (0 + 0.5 + 1 + 1.5 = 3), its calibration grows
+    with the time asked (four times the time, about four times the steps: more than twice, whatever
+    the VM's speed between the two), and the loop counts its cycles and misses like the spin floor."""
+    assert float_work(4) == 3.0
+    assert calibrate_float_work(4e-4) > 2 * calibrate_float_work(1e-4)
+    floor = run_floor(0.3, 200e-6, kind="compute")
+    assert floor.kind == "compute" and floor.cycles == 300
+    assert 0 < floor.work_median_us <= floor.work_p99_us
+    assert 0 <= floor.stalls <= floor.deadline_misses <= floor.cycles
 
 
 def test_steal_time_is_read_from_the_kernel() -> None:

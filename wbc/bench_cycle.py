@@ -1,7 +1,9 @@
 """``teleop bench cycle``: the whole control cycle (retarget + IK + ruckig + torque layer + force
 reflection) timed inside a real-time paced session of the default scenario, per stage, with the
-achieved loop rate and the deadline misses; then, for the same time, the machine's own floor: a
-loop paced the same way that only spins for the session's median work (wbc/machine_floor.py).
+achieved loop rate and the deadline misses; then, for the same time each, the machine's own floors:
+loops paced the same way whose only work is the session's median work, spent spinning on the clock
+(misses when the machine takes the core away) or on fixed float work (misses also when the core runs
+slower than it did a moment before) — wbc/machine_floor.py.
 
 Run as ``teleop bench cycle [--seconds 10] [--json FILE]`` or ``python -m wbc.bench_cycle``.
 """
@@ -18,7 +20,7 @@ import numpy as np
 
 from sim.scenario import load_scenario
 from wbc.controller import STAGES
-from wbc.machine_floor import run_floor, steal_seconds, steal_since
+from wbc.machine_floor import FLOOR_KINDS, run_floor, steal_seconds, steal_since
 from wbc.session import run_sim
 
 
@@ -66,12 +68,14 @@ def main(argv: list[str] | None = None) -> int:
         f"achieved loop rate {rate:.1f} Hz, deadline misses {metrics['deadline_misses']}, "
         f"steal {_seconds(session_steal)}"
     )
-    floor = run_floor(args.seconds, 1e-6 * metrics["loop_median_us"])
-    print(
-        f"machine floor (a loop that only spins {metrics['loop_median_us']:.0f} µs a period, as long): "
-        f"deadline misses {floor.deadline_misses}, {floor.stalls} stalls, "
-        f"work p99 {floor.work_p99_us:.0f} µs, steal {_seconds(floor.steal_s)}"
-    )
+    floors = [run_floor(args.seconds, 1e-6 * metrics["loop_median_us"], kind=kind) for kind in FLOOR_KINDS]
+    print(f"machine floors (loops whose only work is {metrics['loop_median_us']:.0f} µs a period, as long):")
+    for floor in floors:
+        print(
+            f"  {floor.kind:<8s} deadline misses {floor.deadline_misses}, {floor.stalls} stalls, "
+            f"work median {floor.work_median_us:.0f} µs, p99 {floor.work_p99_us:.0f} µs, "
+            f"steal {_seconds(floor.steal_s)}"
+        )
     if args.json is not None:
         loop = {key: metrics[key] for key in ("loop_median_us", "loop_p99_us", "loop_max_us", "loop_stalls")}
         payload = {
@@ -80,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
             "deadline_misses": metrics["deadline_misses"],
             **loop,
             "steal_s": session_steal,
-            "floor": dataclasses.asdict(floor),
+            "floors": [dataclasses.asdict(floor) for floor in floors],
         }
         args.json.write_text(json.dumps(payload, indent=2) + "\n")
     return 0
