@@ -290,6 +290,7 @@ def test_paced_run_feels_the_press_through_the_master_process():
     assert metrics["watchdog_trips"] == 0
     assert metrics["master_late_cycles"] < 0.05 * 6800  # the master kept its own schedule
     assert metrics["passivity_activations"] > 0  # the master's passivity controller acted on the impacts
+    assert metrics["steal_s"] is None or 0.0 <= metrics["steal_s"] <= 2 * metrics["wall_time_s"]
 
 
 def test_master_record_is_sampled_and_held_at_the_slave_cycles():

@@ -36,6 +36,7 @@ from sim.world import MujocoWorld, Table
 from wbc.clearance import SelfClearance
 from wbc.controller import Mode, TeleopController
 from wbc.link import UdpLink
+from wbc.machine_floor import steal_seconds, steal_since
 from wbc.master_station import MasterJob, MasterProcess, MasterRecord, MasterStation
 from wbc.metrics import compute_metrics
 from wbc.pacing import RateKeeper
@@ -214,6 +215,7 @@ def run_sim(
 
     bar = _progress(n_cycles, progress)
     pacer = None
+    steal_before = None  # paced runs: the hypervisor's steal time when the loop starts
     start = clock()
     record: MasterRecord | None = None
     try:
@@ -222,6 +224,7 @@ def run_sim(
             start = clock() + START_DELAY_S
             master_process.start(start)
             slave.start()
+            steal_before = steal_seconds()
             while clock() < start:
                 pass
             pacer = RateKeeper(dt)
@@ -246,6 +249,7 @@ def run_sim(
             if pacer is not None:
                 pacer.wait()
         wall = clock() - start  # the loop's, before the master's hand-over and the clearances
+        steal = steal_since(steal_before)
         if master_process is not None:
             record = master_process.stop()
         distances = clearances(world, robot, scenario.obstacles, recorder.series()["q"])
@@ -285,6 +289,7 @@ def run_sim(
         master_late_cycles=master_late,
         paced=not fast,
         wall_time_s=wall if not fast else None,
+        steal_s=steal,
         packets_received=counters.received,
         packets_rejected=counters.rejected_total,
         packets_lost=counters.lost,
