@@ -24,13 +24,15 @@ if not (PREFIX / "include" / "pinocchio").is_dir() or not (PREFIX / "include" / 
     raise RuntimeError(f"Pinocchio and Eigen headers not found under {PREFIX}: pip install pin cmeel-eigen")
 
 
-def kernel(name: str, libraries: list[str]) -> Pybind11Extension:
+def kernel(name: str, libraries: list[str], headers: tuple[str, ...] = ()) -> Pybind11Extension:
     """The extension ``name`` (``package._kernel``) from its ``.cpp``, linked to ``libraries`` of the
-    cmeel prefix; kernels include shared headers from the project root (``robots/mat3.hpp``)."""
+    cmeel prefix, including the project's ``headers`` (paths from the project root: rebuilt when they
+    change, and shipped in an sdist)."""
     return Pybind11Extension(
         name,
         [name.replace(".", "/") + ".cpp"],
         include_dirs=["."],
+        depends=list(headers),
         cxx_std=17,
         define_macros=[
             ("NDEBUG", None),
@@ -54,8 +56,8 @@ setup(
     ext_modules=[
         kernel("wbc._ik_kernel", ["pinocchio_default", "pinocchio_collision", "coal", "boost_serialization"]),
         kernel("wbc._torque_kernel", ["pinocchio_default", "boost_serialization"]),
-        kernel("wbc._packet_kernel", []),
-        kernel("retarget._retarget_kernel", []),
+        kernel("wbc._packet_kernel", [], headers=("robots/mat3.hpp",)),
+        kernel("retarget._retarget_kernel", [], headers=("robots/mat3.hpp",)),
     ],
     cmdclass={"build_ext": build_ext},
 )
