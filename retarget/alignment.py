@@ -23,13 +23,11 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from robots import mat3
-from robots.mat3 import Mat3, Vec3
+from robots.mat3 import Mat3
 from robots.rotations import rotation_defect
 
 #: Touch base frame → robot base frame for an operator standing behind the robot (see module doc).
@@ -89,9 +87,3 @@ class FrameAlignment:
         object.__setattr__(self, "rotation", rotation)
         object.__setattr__(self, "rotation_entries", tuple(rotation.ravel().tolist()))
         object.__setattr__(self, "position_scale", scale)
-
-    def map_displacement(self, master_displacement: Sequence[float]) -> Vec3:
-        """Δp_r = s · R_rm · Δp_m."""
-        x, y, z = mat3.matvec(self.rotation_entries, master_displacement)
-        s = self.position_scale
-        return (s * x, s * y, s * z)
