@@ -191,6 +191,25 @@ def test_full_mode_yaw_of_the_stylus_yaws_the_tool_about_robot_vertical():
     np.testing.assert_allclose(pin.log3(target.rotation @ pose.rotation.T), [0.0, 0.0, 0.3], atol=1e-12)
 
 
+def test_full_mode_is_the_module_docstrings_map_at_random_anchors():
+    """The compiled, factored map against the unfactored formulas of the module docstring,
+    p_t = p_s0 + s R_rm (p_m − p_m0) and R_t = (R_rm (R_m R_m0ᵀ) R_rmᵀ) R_s0, for random alignments,
+    scales, anchors and stylus poses."""
+    for _ in range(30):
+        alignment_rotation, scale = random_rotation(), RNG.uniform(0.5, 4.0)
+        rt = PoseRetargeter(FrameAlignment(rotation=alignment_rotation, position_scale=scale))
+        pose = Pose(position=RNG.uniform(-0.4, 0.4, 3), rotation=random_rotation())
+        p0, r0 = RNG.uniform(-0.05, 0.05, 3), random_rotation()
+        rt.update(sample(0.001, p=p0, rotation=r0), pose)
+        p, r = RNG.uniform(-0.05, 0.05, 3), random_rotation()
+        target = rt.update(sample(0.002, p=p, rotation=r), pose)
+        np.testing.assert_allclose(
+            target.position, pose.position + scale * alignment_rotation @ (p - p0), atol=1e-14
+        )
+        expected = alignment_rotation @ (r @ r0.T) @ alignment_rotation.T @ pose.rotation
+        np.testing.assert_allclose(target.rotation, expected, atol=1e-12)
+
+
 def test_position_mode_keeps_the_engagement_orientation():
     rt = PoseRetargeter(FrameAlignment(orientation_mode=OrientationMode.POSITION))
     pose = slave_pose()
