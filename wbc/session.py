@@ -48,6 +48,10 @@ from wbc.settings import ControllerSettings
 
 #: A paced run's cycle 0 starts this long after the master process is told to go (s), so both are ready.
 START_DELAY_S = 0.05
+#: The slave re-reads the arm and seeds its controller this long before cycle 0 (s), as the last thing
+#: before the loop: seeded at the start of the delay instead, cycle 0 took 15–25 % longer (median of 8
+#: runs, four times), the caches having cooled over the wait.
+SEED_LEAD_S = 0.005
 # The status bits as plain ints: combining IntFlag members costs microseconds per cycle.
 _ENGAGED, _WATCHDOG_TRIPPED, _FORCE_FEEDBACK = (
     int(Status.ENGAGED),
@@ -223,6 +227,8 @@ def run_sim(
             master_process = MasterProcess(job)
             start = clock() + START_DELAY_S
             master_process.start(start)
+            while clock() < start - SEED_LEAD_S:
+                pass
             slave.start()
             steal_before = steal_seconds()
             while clock() < start:
