@@ -85,6 +85,7 @@ class PacketKernel {
     crc_offset_ = flags_offset_ + 4;
     size_ = crc_offset_ + 4 + (keyed_ ? kTagSize : 0);
     floats_.resize(n_floats_);
+    targets_.resize(sizes_.size());
   }
 
   int size() const { return size_; }
@@ -145,11 +146,10 @@ class PacketKernel {
     const int reason = payload_reason(floats_.data());
     if (reason != kValid) return reason;
     double* values = writable(header, 5, "header");
-    std::vector<double*> targets(sizes_.size());
     if (static_cast<std::size_t>(py::len(arrays)) != sizes_.size())
       throw std::invalid_argument("decode: one array per payload field");
     for (std::size_t k = 0; k < sizes_.size(); ++k)
-      targets[k] = writable(arrays[k], sizes_[k], "payload array");
+      targets_[k] = writable(arrays[k], sizes_[k], "payload array");
     values[0] = load<std::uint32_t>(p + 4);
     values[1] = t_send;
     values[2] = t_echo;
@@ -157,7 +157,7 @@ class PacketKernel {
     values[4] = load<std::uint32_t>(p + flags_offset_);
     const double* source = floats_.data();
     for (std::size_t k = 0; k < sizes_.size(); ++k) {
-      std::memcpy(targets[k], source, 8 * sizes_[k]);
+      std::memcpy(targets_[k], source, 8 * sizes_[k]);
       source += sizes_[k];
     }
     return kValid;
@@ -202,6 +202,7 @@ class PacketKernel {
   double rotation_tol_;
   bool keyed_;
   std::vector<double> floats_;
+  std::vector<double*> targets_;  // decode's destinations, checked before any is written
   Crc32 crc_;
 };
 
