@@ -1,7 +1,7 @@
-"""Builds the compiled kernels — ``wbc._ik_kernel`` (the IK), ``wbc._torque_kernel`` (the torque law),
-``wbc._packet_kernel`` (the link's codec) and ``retarget._retarget_kernel`` (the sample gate and the
-pose map) — against the C++ headers and libraries that the Pinocchio, coal, proxsuite and Eigen wheels
-install under their cmeel prefix.
+"""Builds the compiled kernels — ``wbc.ik._ik_kernel`` (the IK), ``wbc.control._torque_kernel`` (the
+torque law), ``wbc.link._packet_kernel`` (the link's codec) and ``retarget._retarget_kernel`` (the
+sample gate and the pose map) — against the C++ headers and libraries that the Pinocchio, coal,
+proxsuite and Eigen wheels install under their cmeel prefix.
 
 Everything else about the package is in pyproject.toml. Build with the runtime wheels installed (the
 Makefile runs ``pip install --no-build-isolation``) so that the kernels link the very libraries Python
@@ -54,9 +54,11 @@ def kernel(name: str, libraries: list[str], headers: tuple[str, ...] = ()) -> Py
 
 setup(
     ext_modules=[
-        kernel("wbc._ik_kernel", ["pinocchio_default", "pinocchio_collision", "coal", "boost_serialization"]),
-        kernel("wbc._torque_kernel", ["pinocchio_default", "boost_serialization"]),
-        kernel("wbc._packet_kernel", [], headers=("robots/mat3.hpp",)),
+        kernel(
+            "wbc.ik._ik_kernel", ["pinocchio_default", "pinocchio_collision", "coal", "boost_serialization"]
+        ),
+        kernel("wbc.control._torque_kernel", ["pinocchio_default", "boost_serialization"]),
+        kernel("wbc.link._packet_kernel", [], headers=("robots/mat3.hpp",)),
         kernel("retarget._retarget_kernel", [], headers=("robots/mat3.hpp",)),
     ],
     cmdclass={"build_ext": build_ext},

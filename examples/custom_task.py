@@ -25,7 +25,7 @@ from robots.a2085 import HOME
 from robots.configuration import Configuration
 from robots.model import load_robot
 from tasks import ConfigurationLimit, DampingTask, PositionTask, PostureTask, Task, VelocityLimit
-from wbc.ik import DifferentialIK
+from wbc.ik.differential import DifferentialIK
 
 DOWN = np.array([0.0, 0.0, -1.0])
 

@@ -12,7 +12,7 @@ import os
 import sys
 
 from sim.scenario import load_scenario
-from wbc.remote import run_master
+from wbc.runtime.remote import run_master
 
 if len(sys.argv) < 2:
     sys.exit(__doc__)

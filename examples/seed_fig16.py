@@ -7,7 +7,7 @@ received reference is the study's uninitialised 0; then it leaps to the Touch's 
     τ = −K_P (q − q_d) − K_I ∫ (q − q_d) dt − K_D q̇ + g(q),   K_P = 8, K_I = 8, K_D = 3,
 
 twice: with q_d the raw received reference (the jump of Fig. 16), and with q_d passed through
-:class:`wbc.smoothing.ReferenceSmoother` seeded from the slave's measured state. One PNG compares
+:class:`wbc.control.smoothing.ReferenceSmoother` seeded from the slave's measured state. One PNG compares
 them, with each run's peak joint speed and acceleration.
 
 Run from the repository root: ``python -m examples.seed_fig16 --out out/seed_fig16.png``.
@@ -27,7 +27,7 @@ from matplotlib.figure import Figure
 from robots.a2085 import joint_limits
 from robots.limits import JointLimits
 from robots.planar import PlanarArm, study_arm
-from wbc.smoothing import ReferenceSmoother
+from wbc.control.smoothing import ReferenceSmoother
 
 DT = 1e-3  # s, the control and integration period
 K_P, K_I, K_D = 8.0, 8.0, 3.0  # the study's gains (N·m/rad, N·m/(rad·s), N·m·s/rad)

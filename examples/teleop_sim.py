@@ -12,10 +12,10 @@ from robots.model import load_robot
 from sim.scenario import load_scenario
 from sim.touch_sim import SimulatedTouch
 from sim.world import MujocoWorld, Table
-from wbc.controller import TeleopController
-from wbc.link import UdpLink
-from wbc.master_station import MasterStation
-from wbc.session import SlaveStation, controller_settings, table_obstacle
+from wbc.control.controller import TeleopController
+from wbc.link.udp import UdpLink
+from wbc.runtime.master_station import MasterStation
+from wbc.runtime.session import SlaveStation, controller_settings, table_obstacle
 
 scenario = load_scenario(None)  # the packaged default: reach, trace, press, re-clutch
 robot = load_robot("a2085")

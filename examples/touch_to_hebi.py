@@ -21,13 +21,13 @@ import time
 import numpy as np
 
 from retarget.passivity import PassivityController
-from robots.hebi_backend import GAINS_FILE, HebiBackend
+from robots.devices.hebi import GAINS_FILE, HebiBackend
+from robots.devices.openhaptics import TouchDevice
 from robots.model import load_robot
-from robots.openhaptics import TouchDevice
 from sim.scenario import load_scenario
-from wbc.controller import TeleopController
-from wbc.pacing import RateKeeper
-from wbc.session import controller_settings
+from wbc.control.controller import TeleopController
+from wbc.runtime.pacing import RateKeeper
+from wbc.runtime.session import controller_settings
 
 settings = controller_settings(load_scenario(None))
 robot = load_robot("a2085")

@@ -32,7 +32,7 @@ class Configuration:
     :meth:`update` sets q; the kinematics (frame placements ``oMf``, joint placements and Jacobians)
     are computed once, on the first read of :attr:`data` after it, so :meth:`get_transform` and
     :meth:`get_frame_jacobian` cost no more forward kinematics, and a solver that runs its own
-    (:class:`wbc.native_ik.NativeIK`) costs none in Python.
+    (:class:`wbc.ik.native.NativeIK`) costs none in Python.
     """
 
     def __init__(self, robot: RobotModel, q: np.ndarray | None = None) -> None:

@@ -11,7 +11,7 @@ quantised to that cycle. With independent delays later packets may overtake earl
 (``reorder=True``, as on a real network); with ``reorder=False`` a packet never leaves before its
 predecessor. The random stream is seeded, so a run is reproducible.
 
-It wraps anything shaped like ``wbc.link.UdpLink`` (``encode``, ``send_bytes``, ``poll``,
+It wraps anything shaped like ``wbc.link.udp.UdpLink`` (``encode``, ``send_bytes``, ``poll``,
 ``counters``, ``close``, ``clock``), without importing it (``sim`` sits below ``wbc``).
 """
 

@@ -79,7 +79,7 @@ class Task:
     """
 
     #: Bumped by every change of any task's cost, gain or damping, so that a compiled solver holding
-    #: copies of them (:class:`wbc.native_ik.NativeIK`) knows when to read them again.
+    #: copies of them (:class:`wbc.ik.native.NativeIK`) knows when to read them again.
     revision: ClassVar[int] = 0
 
     def __init__(

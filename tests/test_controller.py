@@ -9,8 +9,8 @@ import pytest
 from robots import a2085
 from robots.interfaces import BUTTON_CLUTCH, ArmState, MasterSample
 from robots.model import load_robot
-from wbc.controller import Mode, TeleopController
-from wbc.settings import ControllerSettings
+from wbc.control.controller import Mode, TeleopController
+from wbc.control.settings import ControllerSettings
 
 DT = 1e-3
 

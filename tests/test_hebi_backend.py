@@ -17,7 +17,7 @@ import pytest
 
 hebi = pytest.importorskip("hebi")
 
-from robots.hebi_backend import (  # noqa: E402
+from robots.devices.hebi import (  # noqa: E402
     GAINS_FILE,
     HebiBackend,
     HebiFeedbackLostError,

@@ -28,8 +28,8 @@ from tasks import (
     Task,
     VelocityLimit,
 )
-from wbc.ik import DifferentialIK, IKStatus
-from wbc.native_ik import NativeIK
+from wbc.ik.differential import DifferentialIK, IKStatus
+from wbc.ik.native import NativeIK
 
 ROBOT = load_robot("a2085")
 EE = "end_effector"

@@ -28,7 +28,7 @@ from robots.a2085 import HOME, JOINT_NAMES, URDF_PATH
 from robots.configuration import Configuration
 from robots.model import load_robot
 from tasks import ConfigurationLimit, FrameTask, PostureTask, VelocityLimit
-from wbc.ik import DifferentialIK
+from wbc.ik.differential import DifferentialIK
 
 ROBOT = load_robot("a2085")
 EE = "end_effector"

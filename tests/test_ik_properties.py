@@ -28,8 +28,8 @@ from tasks import (
     VelocityLimit,
 )
 from tasks.collision import LOOKAHEAD_TOLERANCE
-from wbc.ik import DifferentialIK, IKStatus
-from wbc.native_ik import AGREEMENT, NativeIK
+from wbc.ik.differential import DifferentialIK, IKStatus
+from wbc.ik.native import AGREEMENT, NativeIK
 
 ROBOT = load_robot("a2085")
 MODEL = ROBOT.model
@@ -193,8 +193,8 @@ def test_the_lookahead_check_catches_a_corner_turning_in() -> None:
 def test_a_step_the_lookahead_cannot_repair_is_refused(monkeypatch) -> None:
     """With no repair rounds allowed, both solvers refuse the corner's step alike (v = 0, naming the
     pair) instead of returning it, and the clearance holds all the same."""
-    monkeypatch.setattr("wbc.ik.LOOKAHEAD_ROUNDS", 0)
-    monkeypatch.setattr("wbc.native_ik.LOOKAHEAD_ROUNDS", 0)
+    monkeypatch.setattr("wbc.ik.differential.LOOKAHEAD_ROUNDS", 0)
+    monkeypatch.setattr("wbc.ik.native.LOOKAHEAD_ROUNDS", 0)
     worst, refused = np.inf, 0
     for python, native, q in lockstep(CORNER_TURNING_IN):
         assert python.status is native.status

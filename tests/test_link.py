@@ -22,9 +22,9 @@ from hypothesis import strategies as st
 
 from robots.interfaces import MasterSample
 from sim.network import ImpairedLink, NetworkConfig
-from wbc.link import AgeCheck, LinkProtocol, UdpLink, sequence_delta
-from wbc.packets import MAGIC, PROTOCOL_VERSION, Kind, PacketCodec, RejectReason, SlaveFeedback, Status
-from wbc.watchdog import Watchdog
+from wbc.control.watchdog import Watchdog
+from wbc.link.packets import MAGIC, PROTOCOL_VERSION, Kind, PacketCodec, RejectReason, SlaveFeedback, Status
+from wbc.link.udp import AgeCheck, LinkProtocol, UdpLink, sequence_delta
 
 KEY = b"0123456789abcdef-shared-key"
 OTHER_KEY = b"fedcba9876543210-other-key!"
@@ -147,7 +147,7 @@ class ReceiverModel:
 
 
 def corrupted(good: bytearray, kind: str, arg: int, key: bytes | None) -> tuple[bytes, RejectReason]:
-    """A damaged copy of a valid packet and the check that owns the damage (layout of wbc.packets)."""
+    """A damaged copy of a valid packet and the check that owns the damage (layout of wbc.link.packets)."""
     size = len(good)
     if kind == "truncate":
         data = bytes(good[:arg]) if arg < size else bytes(good) + bytes(arg - size + 1)

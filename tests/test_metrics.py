@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from robots.a2085 import joint_limits
-from wbc.metrics import compute_metrics
+from wbc.record.metrics import compute_metrics
 
 DT = 1e-3
 N = 4000  # 4 s

@@ -1,4 +1,5 @@
-"""The compiled IK kernel (wbc.native_ik.NativeIK) against the Python path (wbc.ik.DifferentialIK): two
+"""The compiled IK kernel (wbc.ik.native.NativeIK) against the Python path
+(wbc.ik.differential.DifferentialIK): two
 independent implementations of one QP — numpy + Pinocchio/coal/proxqp through their Python bindings,
 and C++ against the same libraries' C++ API — must build the same QP and return the same velocity,
 status and diagnostics, step after step, on streams that exercise every limit, the collision rows,
@@ -26,8 +27,8 @@ from tasks import (
     Task,
     VelocityLimit,
 )
-from wbc.ik import DifferentialIK, IKStatus
-from wbc.native_ik import AGREEMENT, NativeIK
+from wbc.ik.differential import DifferentialIK, IKStatus
+from wbc.ik.native import AGREEMENT, NativeIK
 
 ROBOT = load_robot("a2085")
 EE = "end_effector"
@@ -200,13 +201,13 @@ class CustomTask(Task):
 
 def test_unsupported_parts_point_to_the_python_path() -> None:
     config = Configuration(ROBOT, HOME)
-    with pytest.raises(TypeError, match="CustomTask needs wbc.ik.DifferentialIK"):
+    with pytest.raises(TypeError, match="CustomTask needs wbc.ik.differential.DifferentialIK"):
         NativeIK(config, [CustomTask()])
 
     class ScaledVelocityLimit(VelocityLimit):
         pass
 
-    with pytest.raises(TypeError, match="ScaledVelocityLimit needs wbc.ik.DifferentialIK"):
+    with pytest.raises(TypeError, match="ScaledVelocityLimit needs wbc.ik.differential.DifferentialIK"):
         NativeIK(config, [DampingTask(1.0)], [ScaledVelocityLimit(ROBOT.limits)])
 
 
@@ -232,7 +233,7 @@ def test_kernel_rejects_bad_input_and_stays_usable() -> None:
 
 def test_kernel_refuses_malformed_buffers() -> None:
     """The kernel checks what it is handed (NativeIK hands it only well-formed data)."""
-    from wbc import _ik_kernel
+    from wbc.ik import _ik_kernel
 
     kernel = _ik_kernel.IKKernel(ROBOT.model.saveToString(), 1e-12, 1e-8, 100, 200, 1e-9, 1e-7)
     with pytest.raises(ValueError, match="target position must be a C-contiguous float64 array of 3"):

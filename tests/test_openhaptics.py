@@ -20,8 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robots.interfaces import MasterDevice
-from robots.openhaptics import (
+from robots.devices.openhaptics import (
     HD_CALIBRATION_INKWELL,
     HD_CALIBRATION_NEEDS_MANUAL_INPUT,
     HD_CALIBRATION_NEEDS_UPDATE,
@@ -30,6 +29,7 @@ from robots.openhaptics import (
     TouchUnavailableError,
     resolve_library_path,
 )
+from robots.interfaces import MasterDevice
 from robots.touch import JOINT_RANGES, REPORTED_ORIGIN, TouchModel
 
 SOURCE = Path(__file__).parent / "hd_standin" / "hd_standin.c"
@@ -356,7 +356,7 @@ def test_a_library_without_the_hd_api_is_refused():
 
 def test_importing_the_binding_needs_no_library(tmp_path):
     env = dict(os.environ, **{LIBRARY_ENV: str(tmp_path / "absent.so")})
-    code = "import robots.openhaptics as oh; assert oh.TouchDevice and oh.HDSchedulerCallback"
+    code = "import robots.devices.openhaptics as oh; assert oh.TouchDevice and oh.HDSchedulerCallback"
     result = subprocess.run(
         [sys.executable, "-c", code], env=env, cwd=Path(__file__).parents[1], capture_output=True, text=True
     )

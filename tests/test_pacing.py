@@ -6,8 +6,9 @@ from __future__ import annotations
 
 import pytest
 
-from wbc.machine_floor import calibrate_float_work, float_work, run_floor, steal_seconds
-from wbc.pacing import RateKeeper
+from wbc.bench.machine_floor import calibrate_float_work, float_work, run_floor
+from wbc.runtime.pacing import RateKeeper
+from wbc.runtime.steal import steal_seconds
 
 
 class ScriptedClock:

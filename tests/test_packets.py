@@ -18,7 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robots.interfaces import MasterSample
-from wbc.packets import (
+from wbc.link.packets import (
     MAGIC,
     NO_ECHO,
     PROTOCOL_VERSION,

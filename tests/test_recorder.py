@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wbc.recorder import Recorder
+from wbc.record.recorder import Recorder
 
 
 def test_rows_hold_what_the_live_buffers_held_at_each_record() -> None:

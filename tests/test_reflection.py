@@ -16,13 +16,13 @@ from robots.model import load_robot
 from robots.mujoco_model import arm_model
 from robots.obstacles import Obstacle
 from sim.world import MujocoWorld
-from wbc.reflection import (
+from wbc.control.reflection import (
     ContactEstimator,
     joint_torques_from_wrench,
     tool_jacobian,
     wrench_from_joint_torques,
 )
-from wbc.torque import TorqueConfig, TorqueController
+from wbc.control.torque import TorqueConfig, TorqueController
 
 HOME = np.array([0.0, 1.2, 1.8, 2.2, -1.57, 0.0])
 ZERO = np.zeros(6)

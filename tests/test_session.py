@@ -18,9 +18,9 @@ import pytest
 from robots.touch import MAX_FORCE
 from sim.network import NetworkConfig
 from sim.scenario import Scenario
-from wbc.link import UdpLink
-from wbc.master_station import MasterJob, MasterProcess, MasterRecord
-from wbc.session import run_sim
+from wbc.link.udp import UdpLink
+from wbc.runtime.master_station import MasterJob, MasterProcess, MasterRecord
+from wbc.runtime.session import run_sim
 
 TELEOP = [sys.executable, "-m", "wbc.cli"]
 ENV = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
@@ -167,9 +167,9 @@ def test_watchdog_trips_and_the_arm_comes_to_rest(tmp_path):
     from robots.model import load_robot
     from sim.touch_sim import SimulatedTouch
     from sim.world import MujocoWorld
-    from wbc.controller import TeleopController
-    from wbc.master_station import MasterStation
-    from wbc.session import SlaveStation, controller_settings
+    from wbc.control.controller import TeleopController
+    from wbc.runtime.master_station import MasterStation
+    from wbc.runtime.session import SlaveStation, controller_settings
 
     scenario = _scenario(FREE, obstacles=())
     robot = load_robot()

@@ -19,7 +19,7 @@ import ruckig
 
 from robots.a2085 import joint_limits
 from robots.limits import JointLimits
-from wbc.smoothing import ReferenceSmoother
+from wbc.control.smoothing import ReferenceSmoother
 
 DT = 1e-3
 LIMITS = joint_limits()

@@ -10,8 +10,8 @@ from robots.interfaces import ArmCommand
 from robots.model import load_robot
 from robots.mujoco_model import arm_model
 from sim.world import MujocoWorld
-from wbc.smoothing import ReferenceSmoother
-from wbc.torque import DEFAULT_INTEGRAL_SHARE, TorqueConfig, TorqueController
+from wbc.control.smoothing import ReferenceSmoother
+from wbc.control.torque import DEFAULT_INTEGRAL_SHARE, TorqueConfig, TorqueController
 
 HOME = np.array([0.0, 1.2, 1.8, 2.2, -1.57, 0.0])
 ZERO = np.zeros(6)

@@ -15,7 +15,7 @@ from robots.model import load_robot  # noqa: E402
 from robots.mujoco_model import ENV_CONAFFINITY, ENV_CONTYPE  # noqa: E402
 from robots.obstacles import Obstacle  # noqa: E402
 from sim.world import MujocoWorld, max_static_wrench  # noqa: E402
-from wbc.torque import TorqueController  # noqa: E402
+from wbc.control.torque import TorqueController  # noqa: E402
 
 HOME = np.array([0.0, 1.2, 1.8, 2.2, -1.57, 0.0])
 ZERO = np.zeros(6)

@@ -64,7 +64,7 @@ def _print_metrics(metrics: dict, paths: dict[str, Path]) -> None:
 
 
 def _sim(args: argparse.Namespace) -> int:
-    from wbc.session import run_sim
+    from wbc.runtime.session import run_sim
 
     out = args.out
     run = run_sim(
@@ -82,7 +82,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _master(args: argparse.Namespace) -> int:
-    from wbc.remote import run_master
+    from wbc.runtime.remote import run_master
 
     result = run_master(
         _scenario(args), args.to, args.device, _key(args), args.lib, args.duration, args.remote
@@ -92,7 +92,7 @@ def _master(args: argparse.Namespace) -> int:
 
 
 def _slave(args: argparse.Namespace) -> int:
-    from wbc.remote import run_slave
+    from wbc.runtime.remote import run_slave
 
     metrics = run_slave(
         _scenario(args), args.listen, args.backend, _key(args), args.out, args.duration, args.remote
@@ -105,15 +105,15 @@ def _slave(args: argparse.Namespace) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     if args.which == "ik":
-        from wbc.bench_ik import main as bench_main
+        from wbc.bench.ik import main as bench_main
     else:
-        from wbc.bench_cycle import main as bench_main
+        from wbc.bench.cycle import main as bench_main
     return bench_main(args.rest)
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from wbc.plots import plot_run
-    from wbc.run_log import read_log
+    from wbc.record.log import read_log
+    from wbc.record.plots import plot_run
 
     signals, metrics = read_log(args.log)
     out = args.out if args.out is not None else args.log.parent / "replay"
@@ -129,7 +129,7 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _models(args: argparse.Namespace) -> int:
-    from wbc.model_report import main
+    from wbc.bench.models import main
 
     return main(args.configs)
 

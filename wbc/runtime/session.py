@@ -1,12 +1,12 @@
 """The teleoperation session: the master station, the slave station, and the loop that owns the clock.
 
-- :class:`SlaveStation` — link → :class:`~wbc.controller.TeleopController` → backend; force → link.
-- :func:`run_sim` — the simulated Touch's :class:`~wbc.master_station.MasterStation` and the slave
+- :class:`SlaveStation` — link → :class:`~wbc.control.controller.TeleopController` → backend; force → link.
+- :func:`run_sim` — the simulated Touch's :class:`~wbc.runtime.master_station.MasterStation` and the slave
   station over real loopback UDP, the MuJoCo arm; records every signal and writes metrics, plots and
   the MCAP log.
 
 Paced (the default), the session runs as the hardware would: in real time at the control rate, the
-master in a process of its own (:class:`~wbc.master_station.MasterProcess`, as the Touch's servo
+master in a process of its own (:class:`~wbc.runtime.master_station.MasterProcess`, as the Touch's servo
 loop is on the hardware), the slave spinning through its periods in this one, every clock
 ``time.monotonic``; ``loop_us`` and the deadline misses are then the slave's alone. ``fast`` runs
 both stations in one unpaced loop on the simulated time (links, watchdog and impairments all read
@@ -33,18 +33,18 @@ from sim.network import ImpairedLink, NetworkConfig
 from sim.scenario import Scenario
 from sim.touch_sim import SimulatedTouch
 from sim.world import MujocoWorld, Table
-from wbc.clearance import SelfClearance
-from wbc.controller import Mode, TeleopController
-from wbc.link import UdpLink
-from wbc.machine_floor import steal_seconds, steal_since
-from wbc.master_station import MasterJob, MasterProcess, MasterRecord, MasterStation
-from wbc.metrics import compute_metrics
-from wbc.pacing import RateKeeper
-from wbc.packets import SlaveFeedback, Status
-from wbc.plots import plot_run
-from wbc.recorder import Recorder
-from wbc.run_log import write_log
-from wbc.settings import ControllerSettings
+from wbc.control.controller import Mode, TeleopController
+from wbc.control.settings import ControllerSettings
+from wbc.link.packets import SlaveFeedback, Status
+from wbc.link.udp import UdpLink
+from wbc.record.clearance import SelfClearance
+from wbc.record.log import write_log
+from wbc.record.metrics import compute_metrics
+from wbc.record.plots import plot_run
+from wbc.record.recorder import Recorder
+from wbc.runtime.master_station import MasterJob, MasterProcess, MasterRecord, MasterStation
+from wbc.runtime.pacing import RateKeeper
+from wbc.runtime.steal import steal_seconds, steal_since
 
 #: A paced run's cycle 0 starts this long after the master process is told to go (s), so both are ready.
 START_DELAY_S = 0.05

@@ -42,7 +42,7 @@ import pinocchio as pin
 
 from robots import a2085
 from robots.model import RobotModel
-from wbc import _torque_kernel
+from wbc.control import _torque_kernel
 
 # Defaults tuned for the A-2085-06 twin in MuJoCo at 1 kHz (tests/test_torque.py; README): stiffness near
 # HEBI's position gains (A-2085-06.xml: 50 75 30 10 5 5 N·m/rad), giving ω_n ≈ 14–30 rad/s at the median
@@ -124,8 +124,8 @@ class TorqueController:
 
     Build once per arm; the configuration is read then (gains and switches are fixed for the
     controller's life). :meth:`compute` runs every cycle in one call of the compiled law
-    (``wbc._torque_kernel``, wbc/_torque_kernel.cpp) and returns the same (read-only) array each time,
-    refilled in place.
+    (``wbc.control._torque_kernel``, wbc/control/_torque_kernel.cpp) and returns the same (read-only)
+    array each time, refilled in place.
     """
 
     def __init__(self, robot: RobotModel, config: TorqueConfig | None = None, dt: float = 0.001) -> None:

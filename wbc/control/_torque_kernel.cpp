@@ -1,4 +1,4 @@
-// The torque layer's per-cycle law in C++ (wbc/torque.py wraps it and documents the law and its choices).
+// The torque layer's per-cycle law in C++ (wbc/control/torque.py wraps it and documents the law and its choices).
 //
 //     τ = sat( K_P e + K_D ė + τ_ff + K_I ∫e dt ),   τ_ff = rnea(q, q̇, q̈_ref) + B q̇_ref,   e = q_ref − q
 //
@@ -30,7 +30,7 @@ using ConstMap = Eigen::Map<const Vector>;
 
 namespace {
 
-/// Bits of what compute / feedforward return: what the cycle met (wbc.torque.TorqueCounters).
+/// Bits of what compute / feedforward return: what the cycle met (wbc.control.torque.TorqueCounters).
 enum CycleFlags : int { kBadState = 1, kBadReference = 2, kSaturated = 4 };
 
 /// x is finite if x·x is: a NaN or ±inf makes it non-finite (so does an absurd |x| > 1e154, refused too).
@@ -231,7 +231,7 @@ class TorqueKernel {
 }  // namespace
 
 PYBIND11_MODULE(_torque_kernel, m) {
-  m.doc() = "The torque layer's per-cycle law (wbc/torque.py documents it).";
+  m.doc() = "The torque layer's per-cycle law (wbc/control/torque.py documents it).";
   m.attr("BAD_STATE") = static_cast<int>(kBadState);
   m.attr("BAD_REFERENCE") = static_cast<int>(kBadReference);
   m.attr("SATURATED") = static_cast<int>(kSaturated);

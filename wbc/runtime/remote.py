@@ -23,11 +23,11 @@ from robots.model import load_robot
 from sim.scenario import Scenario
 from sim.touch_sim import SimulatedTouch
 from sim.world import MujocoWorld, Table
-from wbc.controller import TeleopController
-from wbc.link import AgeCheck, UdpLink
-from wbc.master_station import MasterStation
-from wbc.pacing import RateKeeper
-from wbc.session import SlaveStation, controller_settings, table_obstacle
+from wbc.control.controller import TeleopController
+from wbc.link.udp import AgeCheck, UdpLink
+from wbc.runtime.master_station import MasterStation
+from wbc.runtime.pacing import RateKeeper
+from wbc.runtime.session import SlaveStation, controller_settings, table_obstacle
 
 
 class _Stop:
@@ -81,7 +81,7 @@ def run_master(
         advance = touch.step
         duration = scenario.duration if duration is None else duration
     elif device == "touch":
-        from robots.openhaptics import TouchDevice
+        from robots.devices.openhaptics import TouchDevice
 
         touch = TouchDevice(library_path=library)
         advance = None
@@ -116,7 +116,7 @@ def run_slave(
         world.reset(np.array(scenario.robot.q0))
         arm, advance, position_command = world, world.step, False
     elif backend == "hebi":
-        from robots.hebi_backend import HebiBackend
+        from robots.devices.hebi import HebiBackend
 
         arm, advance, position_command = HebiBackend.connect(), None, True
     else:

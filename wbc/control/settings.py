@@ -19,8 +19,8 @@ class ControllerSettings:
     Retargeting: ``position_scale`` (slave m per master m), ``rotation`` (Touch → robot base),
     ``orientation_mode`` ("full", "position" or "tool_axis"). IK: costs of the tool pose and of the
     posture regularisation, Levenberg–Marquardt damping, collision safety/influence distances, and
-    ``ik_backend``: "native" (the compiled kernel, :class:`wbc.native_ik.NativeIK`) or "python"
-    (:class:`wbc.ik.DifferentialIK`, the same QP in numpy).
+    ``ik_backend``: "native" (the compiled kernel, :class:`wbc.ik.native.NativeIK`) or "python"
+    (:class:`wbc.ik.differential.DifferentialIK`, the same QP in numpy).
     Smoothing: factors on the module velocity/acceleration/jerk limits. Force: ``force_scale`` (master
     N per slave N; default the inverse of the position scale), passivity on/off, whether the wrench
     comes from the wrist sensor or is estimated from joint torques. ``watchdog_s``: time without a

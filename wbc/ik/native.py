@@ -1,9 +1,10 @@
-"""The compiled fast path of the differential IK: the QP of :mod:`wbc.ik`, built and solved in C++.
+"""The compiled fast path of the differential IK: the QP of :mod:`wbc.ik.differential`, built and
+solved in C++.
 
 :class:`NativeIK` takes the same tasks, limits and collision avoidance as
-:class:`~wbc.ik.DifferentialIK` and gives the same answer: tests/test_native_ik.py holds the two
+:class:`~wbc.ik.differential.DifferentialIK` and gives the same answer: tests/test_native_ik.py holds the two
 to ``AGREEMENT`` = 5e-8 rad/s, about proxqp's own tolerance, with the same statuses and fallbacks.
-One ``solve`` is one call into ``wbc._ik_kernel`` (wbc/_ik_kernel.cpp): forward kinematics and
+One ``solve`` is one call into ``wbc.ik._ik_kernel`` (wbc/ik/_ik_kernel.cpp): forward kinematics and
 Jacobians (Pinocchio), distances and witness points (coal), the stacked task rows, the velocity box,
 the damper rows, the warm-started proxqp solve and the look-ahead check of the step, all without
 returning to Python. It reads
@@ -38,8 +39,8 @@ from tasks.frame_task import FrameTask, OrientationTask, PositionTask
 from tasks.limits import AccelerationLimit, ConfigurationLimit, VelocityLimit
 from tasks.posture_task import DampingTask, PostureTask
 from tasks.task import Task
-from wbc import _ik_kernel
-from wbc.ik import (
+from wbc.ik import _ik_kernel
+from wbc.ik.differential import (
     ACTIVE_TOLERANCE,
     COLD_ITERATIONS,
     PRIMAL_INFEASIBILITY,
@@ -52,7 +53,7 @@ from wbc.ik import (
     check_problem,
 )
 
-#: Kernel codes (wbc/_ik_kernel.cpp enums) of the supported parts.
+#: Kernel codes (wbc/ik/_ik_kernel.cpp enums) of the supported parts.
 _FRAME_TASKS = {FrameTask: 0, PositionTask: 1, OrientationTask: 2}
 _JOINT_TASKS = {PostureTask: 3, DampingTask: 4}
 _STATUSES = (IKStatus.SOLVED, IKStatus.INFEASIBLE, IKStatus.SOLVER_FAILED, IKStatus.NON_FINITE)
@@ -76,7 +77,7 @@ def _shape(geometry: coal.CollisionGeometry) -> tuple[int, np.ndarray]:
         return 3, np.array([geometry.radius, 2.0 * geometry.halfLength])
     raise TypeError(
         f"NativeIK handles box, sphere, cylinder and capsule geoms, not {type(geometry).__name__}; "
-        "use wbc.ik.DifferentialIK"
+        "use wbc.ik.differential.DifferentialIK"
     )
 
 
@@ -104,8 +105,8 @@ class _KernelInfo(IKInfo):
 
 
 class NativeIK:
-    """The differential IK of :class:`~wbc.ik.DifferentialIK` (same arguments but ``qp_solver``: the
-    kernel always uses proxqp), compiled; see the module docstring."""
+    """The differential IK of :class:`~wbc.ik.differential.DifferentialIK` (same arguments but
+    ``qp_solver``: the kernel always uses proxqp), compiled; see the module docstring."""
 
     def __init__(
         self,
@@ -138,7 +139,8 @@ class NativeIK:
                 kernel.add_joint_task(_JOINT_TASKS[kind], getattr(task, "_target", _NO_ARRAY))
             else:
                 raise TypeError(
-                    f"NativeIK runs the built-in tasks only; {kind.__name__} needs wbc.ik.DifferentialIK"
+                    f"NativeIK runs the built-in tasks only; {kind.__name__} needs "
+                    "wbc.ik.differential.DifferentialIK"
                 )
         for limit in self.limits:
             kind = type(limit)
@@ -150,7 +152,8 @@ class NativeIK:
                 kernel.add_limit(2, True, np.zeros((2, 0)), limit.acceleration, 1.0)
             else:
                 raise TypeError(
-                    f"NativeIK runs the built-in limits only; {kind.__name__} needs wbc.ik.DifferentialIK"
+                    f"NativeIK runs the built-in limits only; {kind.__name__} needs "
+                    "wbc.ik.differential.DifferentialIK"
                 )
         if collision is not None:
             self._add_collision(kernel, collision)

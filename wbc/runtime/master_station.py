@@ -29,7 +29,7 @@ from retarget.passivity import PassivityController
 from robots.interfaces import MasterDevice, MasterSample
 from sim.network import ImpairedLink, NetworkConfig
 from sim.touch_sim import SimulatedTouch, Waypoint
-from wbc.link import UdpLink
+from wbc.link.udp import UdpLink
 
 #: The master stops rendering a force that has not been refreshed for this long (s).
 FORCE_TIMEOUT_S = 0.02
@@ -127,11 +127,12 @@ class MasterProcess:
     """
 
     def __init__(self, job: MasterJob) -> None:
-        # A fresh interpreter (``python -m wbc.master_station``), not a fork of one holding MuJoCo and EGL,
-        # nor multiprocessing's spawn, which re-runs the caller's main script; it talks over a socket pair.
+        # A fresh interpreter (``python -m wbc.runtime.master_station``), not a fork of one holding MuJoCo
+        # and EGL, nor multiprocessing's spawn, which re-runs the caller's main script; it talks over a
+        # socket pair.
         ours, theirs = socket.socketpair()
         with theirs:
-            command = [sys.executable, "-m", "wbc.master_station", str(theirs.fileno())]
+            command = [sys.executable, "-m", "wbc.runtime.master_station", str(theirs.fileno())]
             self._process = subprocess.Popen(command, pass_fds=(theirs.fileno(),))
         self._connection = Connection(ours.detach())
         self._connection.send(job)
@@ -219,7 +220,9 @@ def _serve(job: MasterJob, connection: Connection) -> None:
 
 
 if __name__ == "__main__":  # the child of MasterProcess: its end of the socket pair is argv[1]
-    from wbc import master_station  # the package's classes, not __main__'s, so the parent can unpickle them
+    from wbc.runtime import (
+        master_station,
+    )  # the package's classes, not __main__'s, so the parent can unpickle them
 
     channel = Connection(int(sys.argv[1]))
     master_station._serve(channel.recv(), channel)

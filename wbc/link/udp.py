@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Protocol, runtime_checkable
 
-from wbc.packets import (
+from wbc.link.packets import (
     NO_ECHO,
     SEQUENCE_MODULUS,
     Kind,

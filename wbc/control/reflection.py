@@ -35,7 +35,7 @@ import pinocchio as pin
 from robots.configuration import Configuration
 from robots.interfaces import ArmState
 from robots.model import RobotModel
-from wbc.torque import TorqueController
+from wbc.control.torque import TorqueController
 
 #: Default damping λ of the inverse (m): negligible against the arm's singular values (≈ 0.05–1)
 #: away from singularities.

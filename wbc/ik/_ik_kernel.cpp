@@ -1,6 +1,6 @@
-// The compiled fast path of the differential IK (wbc/native_ik.py wraps it; wbc/ik.py documents the QP).
+// The compiled fast path of the differential IK (wbc/ik/native.py wraps it; wbc/ik/differential.py documents the QP).
 //
-// One call of IKKernel::solve builds and solves, in C++, exactly the QP of wbc.ik.DifferentialIK for the
+// One call of IKKernel::solve builds and solves, in C++, exactly the QP of wbc.ik.differential.DifferentialIK for the
 // built-in tasks and limits:
 //
 //     minimise   ½ vᵀ H v + gᵀ v          H = AᵀA + (Σμ + ε) I,  g = Aᵀb / dt  (stacked task rows A, b)
@@ -93,7 +93,7 @@ const char* proxqp_status_name(qp::QPSolverOutput status) {
   }
 }
 
-/// One task's stacked weighted rows: A = W J (dim × nv), b = α W e, μ = λ‖b‖² (wbc/ik.py, tasks/).
+/// One task's stacked weighted rows: A = W J (dim × nv), b = α W e, μ = λ‖b‖² (wbc/ik/differential.py, tasks/).
 struct TaskRows {
   int kind = kFrame;
   int frame_id = 0;
@@ -402,7 +402,7 @@ class IKKernel {
     return kSolved;
   }
 
-  /// Solve with the first ``rows`` collision rows (wbc/ik.py _solve_within_limits): the soft limits yield
+  /// Solve with the first ``rows`` collision rows (wbc/ik/differential.py _solve_within_limits): the soft limits yield
   /// when a row cannot be met in the box or the QP fails with them; the solution is clipped into the box
   /// and checked against the rows (Gv_ holds G v).
   int solve_within_limits(const Eigen::Map<const Vector>& q, double dt, int rows, int& iterations,
@@ -824,7 +824,7 @@ class IKKernel {
 }  // namespace
 
 PYBIND11_MODULE(_ik_kernel, m) {
-  m.doc() = "The compiled fast path of wbc.ik.DifferentialIK (use it through wbc.native_ik.NativeIK).";
+  m.doc() = "The compiled fast path of wbc.ik.differential.DifferentialIK (use it through wbc.ik.native.NativeIK).";
   py::class_<IKKernel>(m, "IKKernel")
       .def(py::init<const std::string&, double, double, int, int, double, double>(), py::arg("model_text"),
            py::arg("regularization"), py::arg("eps_abs"), py::arg("warm_iterations"),

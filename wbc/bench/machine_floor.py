@@ -1,6 +1,6 @@
 """What the machine alone does to a paced loop: the deadline misses of loops of fixed, trivial work.
 
-Two floors, each paced exactly like the session's loop (:class:`~wbc.pacing.RateKeeper`, spinning),
+Two floors, each paced exactly like the session's loop (:class:`~wbc.runtime.pacing.RateKeeper`, spinning),
 each iteration doing a fixed ``work_s`` of work with no cache misses, allocation, system calls or
 Python objects to blame:
 
@@ -12,41 +12,21 @@ Python objects to blame:
   sibling hyperthread on the host, a lower clock, memory contention), as the session's own work does.
 
 Run beside the session with the session's median work, they bound from below what its misses can
-be. :func:`steal_seconds` reads the hypervisor's steal time (Linux ``/proc/stat``) so the runs can
-say how much of it they suffered.
+be. :func:`~wbc.runtime.steal.steal_seconds` reads the hypervisor's steal time (Linux ``/proc/stat``)
+so the runs can say how much of it they suffered.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from wbc.pacing import RateKeeper
-
-_PROC_STAT = Path("/proc/stat")
-
-
-def steal_seconds() -> float | None:
-    """CPU time the hypervisor has given other guests, summed over this machine's cores (s), or None
-    where the kernel does not report it. The 8th field of ``/proc/stat``'s ``cpu`` line, in clock ticks."""
-    try:
-        fields = _PROC_STAT.read_text().split("\n", 1)[0].split()
-        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
-    except (OSError, IndexError, ValueError):
-        return None
-
-
-def steal_since(before: float | None) -> float | None:
-    """The steal time since the :func:`steal_seconds` reading ``before`` (s; None if either is unknown)."""
-    after = steal_seconds()
-    return after - before if before is not None and after is not None else None
-
+from wbc.runtime.pacing import RateKeeper
+from wbc.runtime.steal import steal_seconds, steal_since
 
 #: The floors :func:`run_floor` can run (module docstring).
 FLOOR_KINDS = ("spin", "compute")

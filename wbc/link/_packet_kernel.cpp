@@ -1,4 +1,4 @@
-// The packet codec's per-packet work in C++ (wbc/packets.py documents the wire format and wraps this).
+// The packet codec's per-packet work in C++ (wbc/link/packets.py documents the wire format and wraps this).
 //
 // encode: header + float payload + flags packed little-endian, then the CRC-32 of every byte before it;
 // decode: the checks of the module docstring in its order (size, magic, version, kind, checksum, tag,
@@ -21,7 +21,7 @@ namespace py = pybind11;
 
 namespace {
 
-/// RejectReason order of wbc.packets (0: valid).
+/// RejectReason order of wbc.link.packets (0: valid).
 enum Reason : int {
   kValid = 0,
   kSize,
@@ -209,7 +209,7 @@ class PacketKernel {
 }  // namespace
 
 PYBIND11_MODULE(_packet_kernel, m) {
-  m.doc() = "The packet codec's per-packet work (wbc/packets.py documents the wire format).";
+  m.doc() = "The packet codec's per-packet work (wbc/link/packets.py documents the wire format).";
   m.attr("TAG_SIZE") = kTagSize;
   py::class_<PacketKernel>(m, "PacketKernel")
       .def(py::init<int, int, int, std::vector<int>, int, double, bool>(), py::arg("magic"), py::arg("version"),

@@ -3,9 +3,9 @@ reflection) timed inside a real-time paced session of the default scenario, per 
 achieved loop rate and the deadline misses; then, for the same time each, the machine's own floors:
 loops paced the same way whose only work is the session's median work, spent spinning on the clock
 (misses when the machine takes the core away) or on fixed float work (misses also when the core runs
-slower than it did a moment before) — wbc/machine_floor.py.
+slower than it did a moment before) — wbc/bench/machine_floor.py.
 
-Run as ``teleop bench cycle [--seconds 10] [--json FILE]`` or ``python -m wbc.bench_cycle``.
+Run as ``teleop bench cycle [--seconds 10] [--json FILE]`` or ``python -m wbc.bench.cycle``.
 """
 
 from __future__ import annotations
@@ -19,9 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from sim.scenario import load_scenario
-from wbc.controller import STAGES
-from wbc.machine_floor import FLOOR_KINDS, run_floor, steal_seconds, steal_since
-from wbc.session import run_sim
+from wbc.bench.machine_floor import FLOOR_KINDS, run_floor
+from wbc.control.controller import STAGES
+from wbc.runtime.session import run_sim
+from wbc.runtime.steal import steal_seconds, steal_since
 
 
 def _row(name: str, values: np.ndarray) -> dict[str, float | str]:

@@ -40,7 +40,7 @@ from robots.a2085 import FAMILY, JOINT_NAMES
 from robots.interfaces import ArmCommand, ArmState
 
 #: The kit's gains file (control strategy 4, values of HEBI's ``gains/A-2085-06.xml``).
-GAINS_FILE = Path(__file__).with_name("data") / "A-2085-06_gains.xml"
+GAINS_FILE = Path(__file__).parents[1] / "data" / "A-2085-06_gains.xml"
 
 #: Default feedback request rate (Hz); the backend's control period is its inverse.
 DEFAULT_FEEDBACK_HZ = 1000.0

@@ -25,7 +25,7 @@ Payloads (SI units):
 
 A decoder checks, in this order, size, magic, version, kind, checksum, tag, finiteness of every float
 and that the rotation is proper orthonormal, and raises :class:`PacketError` with the first failed
-:class:`RejectReason`. Sequence order and age are checked by the receiver (``wbc.link``), which uses
+:class:`RejectReason`. Sequence order and age are checked by the receiver (``wbc.link.udp``), which uses
 the same reasons.
 """
 
@@ -44,7 +44,7 @@ import numpy as np
 
 from robots.interfaces import MasterSample
 from robots.rotations import rotation_defect
-from wbc import _packet_kernel
+from wbc.link import _packet_kernel
 
 MAGIC = 0x5754
 PROTOCOL_VERSION = 1
@@ -194,8 +194,8 @@ class PacketCodec:
 
     ``encode`` writes into the codec's own preallocated buffer and returns a view of it (valid until
     the next ``encode``); ``decode`` fills a caller-owned header and message in place. The byte work
-    (packing, CRC-32, the checks in order) is one call of ``wbc._packet_kernel``
-    (wbc/_packet_kernel.cpp); the HMAC tag is Python's (OpenSSL's) HMAC-SHA256.
+    (packing, CRC-32, the checks in order) is one call of ``wbc.link._packet_kernel``
+    (wbc/link/_packet_kernel.cpp); the HMAC tag is Python's (OpenSSL's) HMAC-SHA256.
     """
 
     def __init__(self, kind: Kind, key: bytes | None = None, rotation_tol: float = 1e-6) -> None:
@@ -330,5 +330,5 @@ class PacketCodec:
         return PacketError(reason, details.get(reason, ""))
 
 
-#: The kernel's reason codes (wbc/_packet_kernel.cpp) in RejectReason order; 0 is a valid packet.
+#: The kernel's reason codes (wbc/link/_packet_kernel.cpp) in RejectReason order; 0 is a valid packet.
 _REASONS = (None, *RejectReason)

@@ -19,7 +19,7 @@ each library's q after the step against that step's target, over t > 0.5 s. A re
 after the first second where some joint has v_i(k) v_i(k−1) < 0 with both |v_i| > 1e-3 rad/s.
 ``limit_violations`` counts steps with |v_i| > v_max,i (1 + 1e-9) or q outside the joint limits.
 
-Run: ``python -m wbc.bench_ik [--steps N] [--json FILE]`` (``teleop bench ik`` calls :func:`main`).
+Run: ``python -m wbc.bench.ik [--steps N] [--json FILE]`` (``teleop bench ik`` calls :func:`main`).
 """
 
 from __future__ import annotations
@@ -42,8 +42,8 @@ from robots.configuration import Configuration
 from robots.model import load_robot
 from robots.obstacles import Obstacle
 from tasks import CollisionAvoidance, ConfigurationLimit, DampingTask, FrameTask, PostureTask, VelocityLimit
-from wbc.ik import DifferentialIK
-from wbc.native_ik import NativeIK
+from wbc.ik.differential import DifferentialIK
+from wbc.ik.native import NativeIK
 
 DT = 1e-3
 EE = "end_effector"
@@ -452,7 +452,7 @@ def print_table(rows: list[Row]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m wbc.bench_ik", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m wbc.bench.ik", description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=5000, help="control steps per run (default 5000 = 5 s)")
     parser.add_argument("--json", type=Path, help="write the rows, floor and breakdown to this JSON file")
     parser.add_argument("--libraries", nargs="+", choices=LIBRARIES, default=list(LIBRARIES))

@@ -30,13 +30,13 @@ from robots.interfaces import BUTTON_CLUTCH, ArmCommand, ArmState, MasterSample
 from robots.model import RobotModel
 from robots.obstacles import Obstacle
 from tasks import CollisionAvoidance, ConfigurationLimit, DampingTask, FrameTask, PostureTask, VelocityLimit
-from wbc.ik import DifferentialIK, IKStatus
-from wbc.native_ik import NativeIK
-from wbc.reflection import ContactEstimator
-from wbc.settings import ControllerSettings
-from wbc.smoothing import ReferenceSmoother
-from wbc.torque import TorqueConfig, TorqueController
-from wbc.watchdog import Watchdog
+from wbc.control.reflection import ContactEstimator
+from wbc.control.settings import ControllerSettings
+from wbc.control.smoothing import ReferenceSmoother
+from wbc.control.torque import TorqueConfig, TorqueController
+from wbc.control.watchdog import Watchdog
+from wbc.ik.differential import DifferentialIK, IKStatus
+from wbc.ik.native import NativeIK
 
 STAGES = ("retarget", "ik", "smooth", "torque", "reflect")
 
