@@ -2,7 +2,9 @@
 
 Per cycle, with f_r the force the environment exerts on the tool (robot base frame):
 
+    f_r ← (n nᵀ + γ (I − n nᵀ)) f_r                    while a press along n is known: sideways part × γ
     f_d = g · k · R_rmᵀ · f_r                          rotate into the Touch frame, scale, gate
+    f_d ← LP(f_d)                                       critically damped low-pass, bandwidth B
     f_d ← f_d · min(1, F_lim(h) / |f_d|)                peak 3.3 N and the thermal knee, direction kept
     f   = f_prev + clip_norm(f_d − f_prev, ρ · Δt)      rate limit ρ (N/s)
     f   ← f · min(1, √(h + (F_c² − h)/a) / |f|)         exact thermal budget (see below)
@@ -22,6 +24,16 @@ out, F_lim(h) eases from the peak at h = κ·F_c² (κ = 0.5) down to F_c at h =
 budget clamp practically never acts, and f settles at F_c during a long push. (The idea follows
 OpenHaptics' PreventWarmMotors sample, which clamps the magnitude toward the continuous force as
 the motors warm, keeping the direction.)
+
+Loop gain. The force moves the operator's hand, which moves the slave: where the slave meets a
+stiffness K, a loop closes with gain K · k · s / k_h (s the position scale, k_h the hand's stiffness,
+≈ 300 N/m), and delay in it makes any gain above one oscillate. Along a press normal the press sets
+K (wbc.control.contact_guard); sideways, a tool held by friction meets the servo's own stiffness
+(≈ 1500 N/m here, a gain of 1.25 with the default scales), so while a press normal n is given the
+sideways part of the force is scaled by γ (``tangential_scale``). The low-pass LP takes the force's
+content above B (``bandwidth``, Hz; infinite: none) — the hand–stylus resonance near 13 Hz and the
+contact's own ripple — out of the loop; it is two first-order stages y ← y + a (u − y),
+a = 1 − exp(−2π B Δt), a delay of ≈ 1/(π B) at low frequency.
 
 Gate g. BUTTON_AUX (stylus button 2) toggles force feedback on and off; g ramps between 0 and 1
 over ``ramp_time`` instead of stepping, and starts at 0 so forces rise gently when the renderer is
@@ -51,6 +63,9 @@ THERMAL_KNEE = 0.5
 RATE_LIMIT = 50.0
 #: Seconds for the force-feedback gate to go fully on or off.
 RAMP_TIME = 1.0
+#: Bandwidth of the force's low-pass (Hz), and the share of a press's sideways force reflected.
+BANDWIDTH = 15.0
+TANGENTIAL_SCALE = 0.5
 
 
 @dataclass
@@ -83,6 +98,8 @@ class ForceRenderer:
         ramp_time: float = RAMP_TIME,
         enabled: bool = True,
         touch: TouchModel | None = None,
+        bandwidth: float = BANDWIDTH,
+        tangential_scale: float = TANGENTIAL_SCALE,
     ) -> None:
         self.alignment = alignment if alignment is not None else FrameAlignment()
         scale = 1.0 / self.alignment.position_scale if force_scale is None else force_scale
@@ -96,6 +113,8 @@ class ForceRenderer:
         ):
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"ForceRenderer.{name} must be finite and > 0, got {value}")
+        if not bandwidth > 0.0:
+            raise ValueError(f"ForceRenderer.bandwidth must be > 0 Hz (inf: no low-pass), got {bandwidth}")
         if continuous_force > peak_force:
             raise ValueError(
                 f"ForceRenderer.continuous_force ({continuous_force}) must not exceed "
@@ -107,6 +126,11 @@ class ForceRenderer:
         self.thermal_time_constant = float(thermal_time_constant)
         self.rate_limit = float(rate_limit)
         self.ramp_time = float(ramp_time)
+        if not 0.0 <= tangential_scale <= 1.0:
+            raise ValueError(f"ForceRenderer.tangential_scale must be in [0, 1], got {tangential_scale}")
+        self.bandwidth = float(bandwidth)
+        self.tangential_scale = float(tangential_scale)
+        self._low_pass = [0.0] * 6  # the two stages' x, y, z
         self.enabled = enabled
         self.counters = ForceCounters()
         self.force = np.zeros(3)
@@ -128,12 +152,20 @@ class ForceRenderer:
         self.force[:] = 0.0
         self.gain = 0.0
         self.thermal_state = 0.0
+        self._low_pass = [0.0] * 6
         self._aux_held = False
 
-    def update(self, wrench_or_force: np.ndarray, dt: float, buttons: int | None = None) -> np.ndarray:
+    def update(
+        self,
+        wrench_or_force: np.ndarray,
+        dt: float,
+        buttons: int | None = None,
+        normal: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Refill and return :attr:`force` (N, Touch frame) for the contact force or wrench ``[f; m]``
         (robot base frame, the environment's force on the tool) over a cycle of ``dt`` seconds.
-        ``buttons`` is the stylus button mask this cycle (None: unknown, no toggle)."""
+        ``buttons`` is the stylus button mask this cycle (None: unknown, no toggle); ``normal`` the
+        unit normal of a press in force (robot base frame), whose sideways force is scaled by γ."""
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"ForceRenderer.update: dt must be finite and > 0, got {dt}")
         if buttons is not None:
@@ -150,9 +182,19 @@ class ForceRenderer:
             self.thermal_state -= a * self.thermal_state
             return force
 
+        if normal is not None and self.tangential_scale != 1.0:
+            nx, ny, nz = normal.tolist()
+            along = contact[0] * nx + contact[1] * ny + contact[2] * nz
+            keep = 1.0 - self.tangential_scale
+            contact = [
+                self.tangential_scale * c + keep * along * n
+                for c, n in zip(contact, (nx, ny, nz), strict=True)
+            ]
         dx, dy, dz = mat3.matvec(self._rotation_t, contact)
         gain = self.gain * self.force_scale
-        dx, dy, dz = dx * gain, dy * gain, dz * gain
+        dx, dy, dz = _low_pass(
+            self._low_pass, -math.expm1(-2.0 * math.pi * self.bandwidth * dt), dx * gain, dy * gain, dz * gain
+        )
         limit = self._knee_limit()
         norm = math.sqrt(dx * dx + dy * dy + dz * dz)
         if norm > limit:
@@ -203,3 +245,11 @@ class ForceRenderer:
         knee = THERMAL_KNEE * fc_sq
         ease = min(1.0, max(0.0, (fc_sq - self.thermal_state) / (fc_sq - knee)))
         return self.continuous_force + (self.peak_force - self.continuous_force) * ease
+
+
+def _low_pass(state: list[float], a: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """Two first-order stages on (x, y, z), ``state`` = the stages' values, updated in place."""
+    for i, u in enumerate((x, y, z)):
+        state[i] += a * (u - state[i])
+        state[3 + i] += a * (state[i] - state[3 + i])
+    return state[3], state[4], state[5]

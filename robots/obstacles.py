@@ -54,3 +54,52 @@ class Obstacle:
         for name, value in (("pos", pos), ("size", size), ("rotation", rot)):
             value.setflags(write=False)
             object.__setattr__(self, name, value)
+
+    def signed_distance(self, point: np.ndarray) -> tuple[float, np.ndarray]:
+        """The signed distance (m) from ``point`` (base frame) to the surface — negative inside — and
+        the unit outward normal there (base frame): the gradient of the distance, pointing from the
+        closest surface point to ``point`` outside and out of the obstacle inside."""
+        local = self.rotation.T @ (np.asarray(point, dtype=float) - self.pos)
+        if self.shape == "box":
+            distance, normal = _box_distance(local, self.size / 2)
+        elif self.shape == "sphere":
+            distance, normal = _round_distance(local, self.size[0])
+        elif self.shape == "capsule":
+            half = self.size[1] / 2
+            axis = np.array([0.0, 0.0, min(max(local[2], -half), half)])
+            distance, normal = _round_distance(local - axis, self.size[0])
+        else:
+            distance, normal = _cylinder_distance(local, self.size[0], self.size[1] / 2)
+        return distance, self.rotation @ normal
+
+
+def _round_distance(local: np.ndarray, radius: float) -> tuple[float, np.ndarray]:
+    """Distance to a sphere of ``radius`` about the origin (a capsule once its axis point is removed)."""
+    norm = float(np.linalg.norm(local))
+    normal = local / norm if norm > 0 else np.array([0.0, 0.0, 1.0])
+    return norm - radius, normal
+
+
+def _box_distance(local: np.ndarray, half: np.ndarray) -> tuple[float, np.ndarray]:
+    """Distance to an axis-aligned box of half extents ``half`` about the origin (in 2 or 3 dimensions)."""
+    excess = np.abs(local) - half
+    sign = np.where(local < 0, -1.0, 1.0)
+    outside = np.maximum(excess, 0.0)
+    norm = float(np.linalg.norm(outside))
+    if norm > 0:
+        return norm, sign * outside / norm
+    axis = int(np.argmax(excess))  # inside: the nearest face
+    normal = np.zeros(local.size)
+    normal[axis] = sign[axis]
+    return float(excess[axis]), normal
+
+
+def _cylinder_distance(local: np.ndarray, radius: float, half: float) -> tuple[float, np.ndarray]:
+    """Distance to a cylinder of ``radius`` and half length ``half`` along z about the origin: a box
+    in (radial, axial) coordinates."""
+    radial = float(np.hypot(local[0], local[1]))
+    direction = local[:2] / radial if radial > 0 else np.array([1.0, 0.0])
+    distance, (n_radial, n_axial) = _box_distance(np.array([radial, local[2]]), np.array([radius, half]))
+    if radial == 0.0 and n_radial < 0:
+        n_radial = 0.0
+    return distance, np.array([n_radial * direction[0], n_radial * direction[1], n_axial])

@@ -44,13 +44,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robots import quaternion
 from robots.finite import all_finite
 from robots.interfaces import MasterSample
 from robots.mat3 import Vec3
 from robots.touch import MAX_FORCE, REPORTED_ORIGIN, SERVO_RATE, TouchModel
-
-#: A unit quaternion (w, x, y, z) as floats.
-Quaternion = tuple[float, float, float, float]
 
 #: Apparent mass at the stylus tip (kg), datasheet ≈ 45 g.
 TIP_MASS = 0.045
@@ -109,44 +107,6 @@ def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     )
 
 
-def _quaternion(r: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of rotation matrix ``r`` (Shepperd's method)."""
-    trace = r[0, 0] + r[1, 1] + r[2, 2]
-    candidates = (trace, r[0, 0], r[1, 1], r[2, 2])
-    k = int(np.argmax(candidates))
-    if k == 0:
-        s = 2.0 * math.sqrt(1.0 + trace)
-        q = (0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s)
-    elif k == 1:
-        s = 2.0 * math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-        q = ((r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s)
-    elif k == 2:
-        s = 2.0 * math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-        q = ((r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s)
-    else:
-        s = 2.0 * math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-        q = ((r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s)
-    return np.array(q) / math.sqrt(sum(c * c for c in q))
-
-
-def _quaternion_matrix(q: Quaternion, out: np.ndarray) -> np.ndarray:
-    """Rotation matrix of unit quaternion (w, x, y, z), into ``out``."""
-    w, x, y, z = q
-    out[0, 0], out[0, 1], out[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-    out[1, 0], out[1, 1], out[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-    out[2, 0], out[2, 1], out[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
-    return out
-
-
-def _slerp(q0: Quaternion, q1: Quaternion, theta: float, sin_theta: float, s: float) -> Quaternion:
-    """Spherical interpolation q(s) = [sin((1−s)θ)·q0 + sin(sθ)·q1] / sin θ, cos θ = q0·q1 ≥ 0."""
-    if theta < 1e-9:
-        return q0
-    a = math.sin((1.0 - s) * theta) / sin_theta
-    b = math.sin(s * theta) / sin_theta
-    return (q0[0] * a + q1[0] * b, q0[1] * a + q1[1] * b, q0[2] * a + q1[2] * b, q0[3] * a + q1[3] * b)
-
-
 def gimbal_angles(model: TouchModel, joint_angles: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """Reported gimbal angles (θ4, θ5, θ6) that give stylus orientation ``rotation`` at the base
     joints ``joint_angles``, inverting ``model.orientation``:
@@ -189,7 +149,7 @@ class OperatorScript:
         self.waypoints = tuple(waypoints)
         self._times = [w.t for w in waypoints]
         self._positions = np.array([w.pos_mm for w in waypoints]) * 1e-3
-        quaternions = [_quaternion(rpy_matrix(*np.radians(w.rpy_deg))) for w in waypoints]
+        quaternions = [quaternion.from_matrix(rpy_matrix(*np.radians(w.rpy_deg))) for w in waypoints]
         for i in range(1, len(quaternions)):  # shortest arcs: consecutive quaternions in one hemisphere
             if np.dot(quaternions[i - 1], quaternions[i]) < 0.0:
                 quaternions[i] = -quaternions[i]
@@ -237,12 +197,12 @@ class OperatorScript:
         times = self._times
         i = bisect.bisect_right(times, t) - 1
         if i < 0 or i + 1 >= len(times):  # before the first or after the last waypoint: at rest on it
-            _quaternion_matrix(self._quaternion_values[max(i, 0)], rotation)
+            quaternion.to_matrix(self._quaternion_values[max(i, 0)], rotation)
             return self.waypoints[max(i, 0)].buttons
         s = (t - times[i]) / (times[i + 1] - times[i])
         theta, sin_theta = self._arcs[i]
         q0, q1 = self._quaternion_values[i], self._quaternion_values[i + 1]
-        _quaternion_matrix(_slerp(q0, q1, theta, sin_theta, s), rotation)
+        quaternion.to_matrix(quaternion.slerp(q0, q1, theta, sin_theta, s), rotation)
         return self.waypoints[i].buttons
 
     def hand(self, t: float, position: np.ndarray, velocity: np.ndarray) -> int:

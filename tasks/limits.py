@@ -9,7 +9,8 @@ owns and refills in place (read it before the next call), with lower ≤ upper.
   ConfigurationLimit with margin m and gain g ∈ (0, 1]): one step closes at most the share g of
   the gap to the margin, so q never passes q_max − m (nor q_min + m) from inside.
 - :class:`AccelerationLimit`:  v_prev − a_max dt ≤ v ≤ v_prev + a_max dt, i.e. |v − v_prev| ≤ a_max dt
-  (``soft``: the solver drops it for a step whose QP is infeasible with it).
+  (``soft``: the solver drops it for a step whose QP is infeasible with it; its owner may refill
+  a_max between solves).
 
 The solver intersects the boxes in the order it is given them, clipping each new box into the
 intersection so far, so that order is a priority: when two limits conflict (a joint moving fast
@@ -77,23 +78,21 @@ class ConfigurationLimit:
 class AccelerationLimit:
     """|v − v_prev| ≤ a_max dt (rad/s²), with v_prev the solver's previous output.
 
-    Soft: when it conflicts with the collision rows the solver drops it for that step (the ruckig
-    stage downstream still limits the real acceleration and jerk)."""
+    ``acceleration`` is the limit's own buffer (one bound per joint); its owner may refill it in
+    place between solves, and every solve reads it then (the controller refills it each cycle with
+    the accelerations the modules' torque allows at the reference's state). Soft: when it conflicts
+    with the collision rows or a position limit the solver drops it for that step."""
 
     soft = True
 
     def __init__(self, limits: JointLimits, scale: float = 1.0) -> None:
         self.acceleration = np.array(limits.acceleration) * _check_scale(scale, "AccelerationLimit.scale")
-        self._dt = 0.0
-        self._steps = np.zeros((2, self.acceleration.size))
-        self._bounds = np.empty_like(self._steps)
+        self._bounds = np.empty((2, self.acceleration.size))
 
     def velocity_bounds(
         self, configuration: Configuration, dt: float, previous_velocity: np.ndarray
     ) -> np.ndarray:
-        if dt != self._dt:
-            self._steps[0] = -self.acceleration * dt
-            self._steps[1] = self.acceleration * dt
-            self._dt = dt
-        np.add(self._steps, previous_velocity, out=self._bounds)
+        np.multiply(self.acceleration, dt, out=self._bounds[1])
+        np.negative(self._bounds[1], out=self._bounds[0])
+        self._bounds += previous_velocity
         return self._bounds

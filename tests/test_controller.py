@@ -11,6 +11,7 @@ from robots.interfaces import BUTTON_CLUTCH, ArmState, MasterSample
 from robots.model import load_robot
 from wbc.control.controller import Mode, TeleopController
 from wbc.control.settings import ControllerSettings
+from wbc.ik.native import AGREEMENT
 
 DT = 1e-3
 
@@ -43,7 +44,7 @@ def test_start_up_target_is_the_measured_pose_whatever_the_master_says(robot):
     tool = data.oMf[robot.frame_id(robot.tool_frame)]
     np.testing.assert_array_equal(out.target_position, tool.translation)
     np.testing.assert_array_equal(out.target_rotation, tool.rotation)
-    np.testing.assert_allclose(controller.smoother.reference.q, a2085.HOME, atol=1e-12)
+    np.testing.assert_allclose(controller.joint_reference.reference.q, a2085.HOME, atol=1e-12)
 
 
 def test_nan_state_gives_gravity_hold_is_counted_and_recovers(robot):
@@ -125,7 +126,9 @@ def test_both_ik_backends_drive_the_controller_alike(robot):
     (q_native, tau_native), (q_python, tau_python) = runs
     assert np.ptp(q_native, axis=0).max() > 0.01  # it moved
     np.testing.assert_allclose(q_native, q_python, atol=1e-9)
-    np.testing.assert_allclose(tau_native, tau_python, atol=1e-6)
+    # The reference's acceleration is the IK's velocity change over dt, so the two solvers' velocity
+    # agreement δ (AGREEMENT) reaches the torque as M δ/dt on each of two steps (M_ii < 1 kg·m² here).
+    np.testing.assert_allclose(tau_native, tau_python, atol=2 * AGREEMENT / DT)
 
 
 def test_unknown_ik_backend_is_a_clear_error():

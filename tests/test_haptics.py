@@ -63,7 +63,7 @@ def test_force_never_exceeds_the_peak_and_keeps_its_direction():
 
 def test_rate_limit_is_respected_on_a_step_and_on_release():
     rate = 20.0
-    renderer = ForceRenderer(force_scale=1.0, rate_limit=rate, ramp_time=1e-3)
+    renderer = ForceRenderer(force_scale=1.0, rate_limit=rate, ramp_time=1e-3, bandwidth=math.inf)
     previous = np.zeros(3)
     steps = []
     for k in range(400):
@@ -118,7 +118,7 @@ def test_non_finite_input_gives_zero_force_and_is_counted():
 
 def test_aux_button_toggles_feedback_with_a_ramp():
     ramp = 0.5
-    renderer = ForceRenderer(force_scale=1.0, ramp_time=ramp, rate_limit=1e4)
+    renderer = ForceRenderer(force_scale=1.0, ramp_time=ramp, rate_limit=1e4, bandwidth=math.inf)
     contact = np.array([0.0, 0.0, 1.0])  # robot +z, felt along Touch +y
     for _ in range(int(1.0 / DT)):
         force = renderer.update(contact, DT, buttons=BUTTON_CLUTCH)
@@ -139,7 +139,7 @@ def test_aux_button_toggles_feedback_with_a_ramp():
 
 
 def test_feedback_rises_gently_at_start():
-    renderer = ForceRenderer(force_scale=1.0, ramp_time=1.0, rate_limit=1e4)
+    renderer = ForceRenderer(force_scale=1.0, ramp_time=1.0, rate_limit=1e4, bandwidth=math.inf)
     first = renderer.update(np.array([0.0, 2.0, 0.0]), DT)
     assert np.linalg.norm(first) == pytest.approx(2.0 * DT)
 
@@ -184,3 +184,37 @@ def test_renderer_rejects_bad_dt_and_keeps_state():
         with pytest.raises(ValueError, match="dt"):
             renderer.update(np.array([0.0, 3.0, 0.0]), dt)
     np.testing.assert_array_equal(renderer.force, force)
+
+
+def test_low_pass_delays_a_step_by_its_bandwidth_and_settles_on_it():
+    """Two first-order stages at B: the step response is 1 − (1 + t/τ) e^(−t/τ), τ = 1/(2π B) (critically
+    damped, no overshoot), and the force settles on the scaled contact force."""
+    bandwidth = 15.0
+    renderer = ForceRenderer(force_scale=0.1, rate_limit=1e4, ramp_time=1e-3, bandwidth=bandwidth)
+    renderer.update(np.zeros(3), DT)  # the gate opens
+    tau = 1.0 / (2 * math.pi * bandwidth)
+    a = -math.expm1(-DT / tau)
+    rendered = []
+    for _ in range(300):
+        rendered.append(float(np.linalg.norm(renderer.update(np.array([0.0, 0.0, 5.0]), DT))))
+    rendered = np.array(rendered)
+    assert np.all(np.diff(rendered) >= 0) and rendered.max() <= 0.5 + 1e-12  # monotone, no overshoot
+    k = np.arange(1, 301)
+    exact = 0.5 * (1 - (1 - a) ** k - k * a * (1 - a) ** k)  # the discrete two-stage step response
+    np.testing.assert_allclose(rendered, exact, atol=1e-9)
+    assert rendered[-1] == pytest.approx(0.5, rel=1e-6)
+
+
+def test_a_press_reflects_its_normal_force_whole_and_its_sideways_force_scaled():
+    scale = 0.4
+    renderer = ForceRenderer(
+        FrameAlignment(rotation=np.eye(3)), force_scale=1.0, rate_limit=1e4, ramp_time=1e-3,
+        bandwidth=math.inf, tangential_scale=scale,
+    )  # fmt: skip
+    normal = np.array([0.0, 0.0, 1.0])
+    contact = np.array([0.6, -0.3, 1.2])
+    renderer.update(contact, DT, normal=normal)
+    force = renderer.update(contact, DT, normal=normal)
+    np.testing.assert_allclose(force, [scale * 0.6, -scale * 0.3, 1.2], atol=1e-12)
+    force = renderer.update(contact, DT)  # no press: the whole force
+    np.testing.assert_allclose(force, contact, atol=1e-12)

@@ -192,8 +192,8 @@ def test_watchdog_trips_and_the_arm_comes_to_rest(tmp_path):
         slave.tick(now[0])
         hold.append(controller.output.flags[1])
         dq.append(world.state.dq.copy())
-        dq_ref.append(controller.smoother.reference.dq.copy())
-        ddq_ref.append(controller.smoother.reference.ddq.copy())
+        dq_ref.append(controller.joint_reference.reference.dq.copy())
+        ddq_ref.append(controller.joint_reference.reference.ddq.copy())
     # Fresh packets again, the clutch still held: the arm stays put until the clutch is re-pressed.
     resumed = []
     for k in range(int(end / settings.dt), int((end + 0.2) / settings.dt)):
@@ -245,8 +245,9 @@ def _contact_breaks(signals: dict[str, np.ndarray], start: float, stop: float) -
 def test_passivity_under_a_50_ms_round_trip():
     """25 ms each way. With a delayed link the damping acts on the measured velocity only (the study's
     −K_D q̇; damping the reference velocity turns every reference motion into a contact force that
-    comes back late). Observer on: the port never delivers more energy than it absorbed and the press
-    holds; off: the delayed port injects energy and the contact chatters."""
+    comes back late). The press holds either way (its force saturates and the reflected force is
+    low-passed, wbc.control.contact_guard and retarget.haptics); what the observer adds is passivity:
+    on, the port never delivers more energy than it absorbed; off, the delayed port does."""
     network = dataclasses.replace(Scenario().network, delay_ms=25.0)
     results = {}
     for passivity in (True, False):
@@ -261,9 +262,8 @@ def test_passivity_under_a_50_ms_round_trip():
         )
     (energy_on, breaks_on), (energy_off, breaks_off) = results[True], results[False]
     assert energy_on >= -1e-9
-    assert breaks_on <= 4
     assert energy_off < -1e-3
-    assert breaks_off > 3 * max(breaks_on, 1)
+    assert breaks_on <= 4 and breaks_off <= 4
 
 
 def test_paced_run_records_each_loop_iteration(tmp_path):

@@ -15,6 +15,7 @@
 #include <cmath>
 #include <string>
 
+#include <pinocchio/algorithm/crba.hpp>
 #include <pinocchio/algorithm/rnea.hpp>
 #include <pinocchio/multibody/data.hpp>
 #include <pinocchio/multibody/model.hpp>
@@ -64,7 +65,7 @@ class TorqueKernel {
     viscous_friction_ = vector(viscous_friction, "viscous_friction");
     friction_ = friction ? viscous_friction_ : Vector::Zero(n_);
     zeros_ = Vector::Zero(n_);
-    model_tau_ = last_q_ = last_q_ref_ = Vector::Zero(n_);
+    model_tau_ = last_q_ = last_q_ref_ = bias_ = budget_ = shape_ = Vector::Zero(n_);
     reset();
   }
 
@@ -83,6 +84,10 @@ class TorqueKernel {
     if (saturated_out_.size() == n_) std::fill_n(saturated_out_.mutable_data(), n_, false);
   }
 
+  /// Whether the integrator may change (it holds its value while not): off while a contact holds the
+  /// tool back, so that it never winds up against the contact.
+  void set_integrating(bool integrating) { integrating_ = integrating; }
+
   /// ∫e dt per joint (rad·s).
   Array integral_state() const {
     Array out(n_);
@@ -99,7 +104,7 @@ class TorqueKernel {
     last_q_ = q;
     has_good_state_ = true;
     int flags = 0;
-    bool integrate = integral_;
+    bool integrate = integral_ && integrating_;
     const double *q_ref = q_ref_given.data(), *dq_ref = dq_ref_given.data(), *ddq_ref = ddq_ref_given.data();
     if (!(finite(q_ref_given) && finite(dq_ref_given) && finite(ddq_ref_given))) {
       flags |= kBadReference;
@@ -166,6 +171,34 @@ class TorqueKernel {
     Eigen::Map<Vector>(writable(out), n_) = pin::rnea(model_, data_, q, dq, ddq) + viscous_friction_.cwiseProduct(dq);
   }
 
+  /// Per-joint acceleration bounds a (rad/s²) that the modules' torque can give at (q, q̇) with a share of
+  /// their peak torque, into ``out`` (wbc/control/torque.py, TorqueController.acceleration_bounds):
+  ///
+  ///     h = rnea(q, q̇, 0) + B q̇,   b_j = share τ_j − |h_j|,   w_j = max(b_j, 0) / M_jj,
+  ///     s = min(1, min_j b_j / Σ_i |M_ji| w_i),   a_j = max(s w_j, floor τ_j / M_jj)
+  ///
+  /// so that every q̈ with |q̈_i| ≤ s w_i needs |M q̈ + h|_j ≤ share τ_j. Returns s.
+  double acceleration_bounds(const Array& q_in, const Array& dq_in, double share, double floor,
+                             const py::array& out) {
+    const ConstMap q = view(q_in, "q"), dq = view(dq_in, "dq");
+    double* a = writable(out);
+    pin::crba(model_, data_, q);
+    data_.M.triangularView<Eigen::StrictlyLower>() = data_.M.transpose().triangularView<Eigen::StrictlyLower>();
+    bias_ = pin::rnea(model_, data_, q, dq, zeros_) + viscous_friction_.cwiseProduct(dq);
+    for (int j = 0; j < n_; ++j) {
+      budget_[j] = share * limit_[j] - std::abs(bias_[j]);
+      shape_[j] = std::max(budget_[j], 0.0) / data_.M(j, j);
+    }
+    double scale = 1.0;
+    for (int j = 0; j < n_; ++j) {
+      const double demand = data_.M.row(j).cwiseAbs().dot(shape_);
+      if (budget_[j] <= 0.0) scale = 0.0;
+      else if (demand > 0.0) scale = std::min(scale, budget_[j] / demand);
+    }
+    for (int j = 0; j < n_; ++j) a[j] = std::max(scale * shape_[j], floor * limit_[j] / data_.M(j, j));
+    return scale;
+  }
+
   /// g(q) into ``out``.
   void gravity(const Array& q_in, const py::array& out) {
     Eigen::Map<Vector>(writable(out), n_) = pin::computeGeneralizedGravity(model_, data_, view(q_in, "q"));
@@ -222,8 +255,8 @@ class TorqueKernel {
   bool gravity_, acceleration_, coriolis_, integral_, derivative_on_reference_;
   double zone_;
   Vector kp_, ki_, kd_, limit_, bound_, friction_, viscous_friction_, zeros_;
-  Vector integral_state_, model_tau_, last_q_, last_q_ref_;
-  bool has_good_state_ = false, has_good_reference_ = false;
+  Vector integral_state_, model_tau_, last_q_, last_q_ref_, bias_, budget_, shape_;
+  bool has_good_state_ = false, has_good_reference_ = false, integrating_ = true;
   Array tau_out_;
   BoolArray saturated_out_;
 };
@@ -245,8 +278,10 @@ PYBIND11_MODULE(_torque_kernel, m) {
       .def("bind_outputs", &TorqueKernel::bind_outputs)
       .def("reset", &TorqueKernel::reset)
       .def("integral_state", &TorqueKernel::integral_state)
+      .def("set_integrating", &TorqueKernel::set_integrating)
       .def("compute", &TorqueKernel::compute)
       .def("feedforward", &TorqueKernel::feedforward)
       .def("inverse_dynamics", &TorqueKernel::inverse_dynamics)
+      .def("acceleration_bounds", &TorqueKernel::acceleration_bounds)
       .def("gravity", &TorqueKernel::gravity);
 }

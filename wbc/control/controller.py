@@ -4,13 +4,18 @@
                                                                contact wrench ─► force for the master
 
 The IK integrates its own reference configuration q_ik (never the measured q: a tool pressed
-against a wall must keep pushing), so the retargeter is anchored on the reference tool pose
-FK(q_ik) — at start-up that is the measured pose exactly, and at every re-engagement it is where
-the slave is being held, so no engagement moves the target. A watchdog turns a silent master into
-a hold: the smoother brakes the reference to rest within its limits under the torque layer's
-gravity compensation, and motion resumes only after the clutch has been released and pressed again.
-A failing stage returns its safe output (IK: zero velocity; smoother: the last good reference;
-torque layer: gravity hold); nothing raises into the loop.
+against a wall must keep pushing), and while the operator drives the arm that state *is* the joint
+reference (:mod:`wbc.control.reference`): the QP holds it within the module velocity limits, the
+position limits and, every cycle, the accelerations the modules' torque allows at the reference's
+state, so nothing between the IK and the torque layer adds delay.
+
+The IK runs only while the clutch is engaged. Otherwise — before the first engagement, after a
+release, after a watchdog trip — the reference brakes to rest and holds still there, and q_ik stays
+on it, so the retargeter's anchor FK(q_ik) is where the arm is held: no engagement moves the
+target, and nothing (the posture regularisation, say) can make a held arm creep. A watchdog turns a
+silent master into such a hold, and motion resumes only after the clutch has been released and
+pressed again. A failing stage returns its safe output (IK: a brake; torque layer: gravity hold);
+nothing raises into the loop.
 """
 
 from __future__ import annotations
@@ -19,26 +24,38 @@ import enum
 import time
 from dataclasses import dataclass, field
 
+import coal
 import numpy as np
 import pinocchio as pin
 
 from retarget import FrameAlignment, OrientationMode, Pose, PoseRetargeter
+from retarget.conditioning import TargetConditioner
 from retarget.haptics import ForceRenderer
 from robots.configuration import Configuration
 from robots.finite import all_finite
 from robots.interfaces import BUTTON_CLUTCH, ArmCommand, ArmState, MasterSample
 from robots.model import RobotModel
 from robots.obstacles import Obstacle
-from tasks import CollisionAvoidance, ConfigurationLimit, DampingTask, FrameTask, PostureTask, VelocityLimit
+from tasks import (
+    AccelerationLimit,
+    CollisionAvoidance,
+    ConfigurationLimit,
+    DampingTask,
+    FrameTask,
+    PostureTask,
+    VelocityLimit,
+)
+from wbc.control.approach import ApproachLaw
+from wbc.control.contact_guard import ContactGuard
+from wbc.control.reference import BRAKE_JERK_TIME, JointReference
 from wbc.control.reflection import ContactEstimator
 from wbc.control.settings import ControllerSettings
-from wbc.control.smoothing import ReferenceSmoother
 from wbc.control.torque import TorqueConfig, TorqueController
 from wbc.control.watchdog import Watchdog
 from wbc.ik.differential import DifferentialIK, IKStatus
 from wbc.ik.native import NativeIK
 
-STAGES = ("retarget", "ik", "smooth", "torque", "reflect")
+STAGES = ("retarget", "ik", "reference", "torque", "reflect")
 
 
 class Mode(enum.IntEnum):
@@ -52,7 +69,7 @@ class Mode(enum.IntEnum):
 class ControllerCounters:
     cycles: int = 0
     ik_fallbacks: int = 0
-    smoother_errors: int = 0
+    reference_errors: int = 0
     bad_states: int = 0
     watchdog_trips: int = 0
     wrench_estimated: int = 0
@@ -67,12 +84,19 @@ class CycleOutput:
     master_force: np.ndarray = field(default_factory=lambda: np.zeros(3))
     target_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
     target_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    #: The position the IK was aimed at: the target conditioned, led, and limited near contact obstacles.
+    ik_target_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    #: The normal force the press commands (N, the largest over the contact obstacles; 0 when none).
+    press_force: np.ndarray = field(default_factory=lambda: np.zeros(1))
     tool_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
     tool_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
     wrench: np.ndarray = field(default_factory=lambda: np.zeros(6))
-    flags: np.ndarray = field(default_factory=lambda: np.zeros(4))  # engaged, hold, ik ok, smoother ok
+    #: engaged, hold, IK ok, reference ok, approach governed near a contact obstacle
+    flags: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    #: The accelerations the modules' torque allows at the reference's state this cycle (rad/s²).
+    acceleration_limit: np.ndarray = field(default_factory=lambda: np.zeros(6))
     compute_us: np.ndarray = field(default_factory=lambda: np.zeros(1))
-    #: Time in each stage (µs): retarget, IK, smoothing, torque layer, force reflection.
+    #: Time in each stage (µs): retarget, IK, joint reference, torque layer, force reflection.
     stage_us: np.ndarray = field(default_factory=lambda: np.zeros(len(STAGES)))
 
     @property
@@ -111,8 +135,12 @@ class TeleopController:
         self._measured = robot.model.createData()
         self._tool = robot.frame_id(robot.tool_frame)
         self.pose_task = FrameTask(
-            robot.tool_frame, s.position_cost, s.orientation_cost, lm_damping=s.lm_damping
+            robot.tool_frame, s.position_cost, s.orientation_cost, gain=s.pose_gain, lm_damping=s.lm_damping
         )
+        self.conditioner = TargetConditioner(s.dt, s.conditioning_delay_s, s.conditioning_time_constant_s)
+        self.approach = ApproachLaw(s.dt, s.pose_gain)
+        self._jacobian_data = robot.model.createData()
+        self._no_acceleration = np.zeros(robot.nq)
         self.posture_task = PostureTask(s.posture_cost)
         collision = None
         if s.self_collision or obstacles:
@@ -124,19 +152,35 @@ class TeleopController:
                 influence_distance=s.collision_influence_m,
             )
         solver = NativeIK if s.ik_backend == "native" else DifferentialIK
+        self.acceleration_limit = AccelerationLimit(limits)
         self.ik = solver(
             self.reference,
             [self.pose_task, self.posture_task, DampingTask(1e-6)],
-            limits=[VelocityLimit(limits), ConfigurationLimit(limits)],
+            limits=[VelocityLimit(limits), ConfigurationLimit(limits), self.acceleration_limit],
             collision=collision,
         )
-        self.smoother = ReferenceSmoother(s.dt, limits)
+        self.joint_reference = JointReference(s.dt, limits, BRAKE_JERK_TIME / s.jerk_scale)
         self.torque = TorqueController(
             robot, TorqueConfig(derivative_on_reference=s.derivative_on_reference), dt=s.dt
         )
         self.estimator = ContactEstimator(robot, self.torque)
+        self.contact_guard = ContactGuard(
+            obstacles,
+            _tool_radius(robot),
+            s.dt,
+            s.contact_touch_speed,
+            s.contact_approach_rate,
+            s.contact_stiffness,
+            s.contact_max_penetration_m,
+            s.contact_force_rate,
+        )
         self.force = ForceRenderer(
-            self.alignment, force_scale=s.force_scale, rate_limit=s.force_rate_limit, enabled=s.force_feedback
+            self.alignment,
+            force_scale=s.force_scale,
+            rate_limit=s.force_rate_limit,
+            enabled=s.force_feedback,
+            bandwidth=s.force_bandwidth_hz,
+            tangential_scale=s.force_tangential_scale,
         )
         self.watchdog = Watchdog(s.watchdog_s)
         self.counters = ControllerCounters()
@@ -144,6 +188,7 @@ class TeleopController:
         self.mode = Mode.FOLLOW
         self._await_release = False
         self._heard_master = False
+        self._following = False
         self._pose = Pose()
         self._no_clutch = MasterSample()
 
@@ -160,14 +205,16 @@ class TeleopController:
         self.pose_task.set_target(tool.translation, tool.rotation)
         self.ik.solve(self.reference, self.dt)
         self.ik.reset()
-        self.smoother.reset(state.q)
+        self.joint_reference.reset(state.q)
         self.torque.reset()
+        self.contact_guard.reset()
         self.retargeter.reset()
         self.force.reset()
         self.watchdog.reset()
         self.mode = Mode.FOLLOW
         self._await_release = False
         self._heard_master = False
+        self._following = False
 
     # ------------------------------------------------------------------ the cycle
     def step(self, sample: MasterSample | None, state: ArmState, now: float) -> CycleOutput:
@@ -183,32 +230,62 @@ class TeleopController:
         tool = self._tool_pose(self._anchor, self.reference.q)
         self._pose.position[:] = tool.translation
         self._pose.rotation[:] = tool.rotation
+        accepted = self.retargeter.counters.accepted
         target = self.retargeter.update(sample, self._pose)
         out.target_position[:] = target.position
         out.target_rotation[:] = target.rotation
+        engaged = target.engaged and self.mode is Mode.FOLLOW
+        if engaged:
+            if target.just_engaged or not self._following:
+                t_master = sample.t if sample is not None else now
+                self.conditioner.reset(t_master, now, target.position, target.rotation)
+            elif self.retargeter.counters.accepted > accepted:
+                self.conditioner.push(sample.t, now, target.position, target.rotation)
+            goal = self.conditioner.update(now)
+            self.contact_guard.press(out.tool_position, goal)  # the last cycle's measured tool
+            self.approach.aim(tool.translation, tool.rotation, goal)
+            self.contact_guard.govern(tool.translation, self.approach.position, self.approach.gain)
         t_retarget = clock()
 
-        # IK and smoothing (holding: brake the reference to rest instead).
-        if self.mode is Mode.HOLD:
-            t_ik = clock()
-            reference = self.smoother.stop()
-            ik_ok = True
-        else:
-            self.pose_task.set_target(target.position, target.rotation)
+        # IK while following; otherwise brake to rest and hold, with q_ik on the held reference.
+        joint_reference = self.joint_reference
+        ik_ok = True
+        if engaged:
+            if not self._following:  # (re-)engaged: the IK starts from the held reference
+                self.reference.update(joint_reference.reference.q)
+                self.ik.reset(joint_reference.reference.dq)
+                self._following = True
+            self.pose_task.set_target(self.approach.position, self.approach.rotation)
+            out.ik_target_position[:] = self.approach.position
+            out.press_force[0] = self.contact_guard.force.max(initial=0.0)
+            bounds = self.acceleration_limit.acceleration
+            self.torque.acceleration_bounds(self.reference.q, joint_reference.reference.dq, bounds)
+            if self.settings.acceleration_scale != 1.0:
+                bounds *= self.settings.acceleration_scale
             result = self.ik.solve(self.reference, self.dt)
             ik_ok = result.status is IKStatus.SOLVED
-            if not ik_ok:
-                self.counters.ik_fallbacks += 1
-            self.reference.integrate_inplace(result.v, self.dt)
             t_ik = clock()
-            reference = self.smoother.update(
-                self.reference.q, result.v if self.settings.track_ik_velocity else None
-            )
-        t_smooth = clock()
+            if ik_ok:
+                self.reference.integrate_inplace(result.v, self.dt)
+                reference = joint_reference.follow(self.reference.q, result.v)
+            else:
+                self.counters.ik_fallbacks += 1
+            if not (ik_ok and reference.ok):
+                self._following = False  # the next cycle restarts the IK from the braked reference
+        else:
+            self._following = False
+            t_ik = clock()
+        if not self._following:
+            reference = joint_reference.brake(self.acceleration_limit.acceleration)
+            self.reference.update(reference.q)
+        out.acceleration_limit[:] = self.acceleration_limit.acceleration
+        t_reference = clock()
         if not reference.ok:
-            self.counters.smoother_errors += 1
+            self.counters.reference_errors += 1
 
-        # Torque layer.
+        # Torque layer, and the press's wrench through Jᵀ (its integrator stands still while pressing).
+        pressing = self.contact_guard.pressing and self.mode is Mode.FOLLOW
+        self.torque.hold_integral(pressing)
         q_finite = all_finite(state.q)
         if not (q_finite and all_finite(state.dq)):
             self.counters.bad_states += 1
@@ -218,7 +295,20 @@ class TeleopController:
             command.q[:] = reference.q
             command.dq[:] = reference.dq
         else:
-            command.tau[:] = self.torque.compute(state.q, state.dq, reference.q, reference.dq, reference.ddq)
+            # A pressed tool is held by the contact, not free to accelerate: the inertial feed-forward
+            # M q̈_ref of the reference's sideways motion would only push the contact.
+            ddq = self._no_acceleration if pressing else reference.ddq
+            command.tau[:] = self.torque.compute(state.q, state.dq, reference.q, reference.dq, ddq)
+        if q_finite:
+            placement = self._tool_pose(self._measured, state.q)
+            out.tool_position[:] = placement.translation
+            out.tool_rotation[:] = placement.rotation
+            if pressing:
+                jacobian = pin.computeFrameJacobian(
+                    self.robot.model, self._jacobian_data, state.q, self._tool, pin.LOCAL_WORLD_ALIGNED
+                )
+                command.tau += jacobian.T @ self.contact_guard.press_wrench(out.tool_position)
+                np.clip(command.tau, -self.limits.effort, self.limits.effort, out=command.tau)
         t_torque = clock()
 
         # Force reflection: sensed wrench, or estimated from joint torques.
@@ -228,26 +318,24 @@ class TeleopController:
             self.counters.wrench_estimated += 1
         out.wrench[:] = wrench
         buttons = sample.buttons if sample is not None else None
-        out.master_force[:] = self.force.update(wrench, self.dt, buttons)
+        normal = self.contact_guard.press_normal() if pressing else None
+        out.master_force[:] = self.force.update(wrench, self.dt, buttons, normal)
         t_reflect = clock()
 
-        if q_finite:
-            placement = self._tool_pose(self._measured, state.q)
-            out.tool_position[:] = placement.translation
-            out.tool_rotation[:] = placement.rotation
         out.flags[:] = (
-            target.engaged and self.mode is Mode.FOLLOW,
+            engaged,
             self.mode is Mode.HOLD,
             ik_ok,
             reference.ok,
+            engaged and self.contact_guard.governed,
         )
         self.counters.cycles += 1
         end = clock()
         stages[:] = (
             (t_retarget - start) * 1e-3,
             (t_ik - t_retarget) * 1e-3,
-            (t_smooth - t_ik) * 1e-3,
-            (t_torque - t_smooth) * 1e-3,
+            (t_reference - t_ik) * 1e-3,
+            (t_torque - t_reference) * 1e-3,
             (t_reflect - t_torque) * 1e-3,
         )
         out.compute_us[0] = (end - start) * 1e-3
@@ -272,10 +360,8 @@ class TeleopController:
             self.retargeter.reset()
             self._await_release = True
         elif not expired and self.mode is Mode.HOLD:
-            # Fresh samples again: restart the IK from where the braked reference came to rest.
+            # Fresh samples again; the IK restarts from the held reference at the next engagement.
             self.mode = Mode.FOLLOW
-            self.reference.update(self.smoother.reference.q)
-            self.ik.reset()
         if sample is not None and self._await_release:
             if sample.clutch:
                 # Until the operator lets go of the clutch, the sample counts as "not engaged".
@@ -284,3 +370,12 @@ class TeleopController:
                 return self._no_clutch
             self._await_release = False
         return sample
+
+
+def _tool_radius(robot: RobotModel) -> float:
+    """The radius of the sphere on the robot's tool frame, the part that may touch contact obstacles."""
+    tool = robot.frame_id(robot.tool_frame)
+    for geom in robot.collision_model.geometryObjects:
+        if geom.parentFrame == tool and isinstance(geom.geometry, coal.Sphere):
+            return float(geom.geometry.radius)
+    raise ValueError(f"robot {robot.name!r} has no sphere on its tool frame {robot.tool_frame!r}")

@@ -21,7 +21,8 @@ class ControllerSettings:
     posture regularisation, Levenberg–Marquardt damping, collision safety/influence distances, and
     ``ik_backend``: "native" (the compiled kernel, :class:`wbc.ik.native.NativeIK`) or "python"
     (:class:`wbc.ik.differential.DifferentialIK`, the same QP in numpy).
-    Smoothing: factors on the module velocity/acceleration/jerk limits. Force: ``force_scale`` (master
+    Limits: factors on the module velocity limits, on the torque-feasible accelerations and on the
+    jerk of a brake. Force: ``force_scale`` (master
     N per slave N; default the inverse of the position scale), passivity on/off, whether the wrench
     comes from the wrist sensor or is estimated from joint torques. ``watchdog_s``: time without a
     valid master sample after which the slave holds.
@@ -35,6 +36,17 @@ class ControllerSettings:
     orientation_cost: float = 0.5
     posture_cost: float = 1e-3
     lm_damping: float = 1.0
+    pose_gain: float = 0.25
+    conditioning_delay_s: float = 0.002
+    conditioning_time_constant_s: float = 0.001
+    contact_touch_speed: float = 0.01
+    contact_approach_rate: float = 5.0
+    contact_stiffness: float = 800.0
+    contact_max_penetration_m: float = 0.01
+    contact_force_rate: float = 60.0
+    force_bandwidth_hz: float = 15.0
+    force_tangential_scale: float = 0.5
+    master_damping: float = 1.0
     ik_backend: str = "native"
     self_collision: bool = True
     collision_safety_m: float = 0.01
@@ -42,7 +54,6 @@ class ControllerSettings:
     velocity_scale: float = 1.0
     acceleration_scale: float = 1.0
     jerk_scale: float = 1.0
-    track_ik_velocity: bool = False
     derivative_on_reference: bool = True
     force_scale: float = 1.0 / DEFAULT_POSITION_SCALE
     force_feedback: bool = True
@@ -63,11 +74,30 @@ class ControllerSettings:
             "acceleration_scale",
             "jerk_scale",
             "watchdog_s",
+            "pose_gain",
         )
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"controller.{name} must be positive, got {getattr(self, name)}")
-        for name in ("position_cost", "orientation_cost", "posture_cost", "lm_damping", "force_scale"):
+        if self.pose_gain > 1.0:
+            raise ValueError(f"controller.pose_gain must be in (0, 1], got {self.pose_gain}")
+        for name in (
+            "position_cost",
+            "orientation_cost",
+            "posture_cost",
+            "lm_damping",
+            "force_scale",
+            "conditioning_delay_s",
+            "conditioning_time_constant_s",
+            "contact_touch_speed",
+            "contact_approach_rate",
+            "contact_stiffness",
+            "contact_max_penetration_m",
+            "contact_force_rate",
+            "force_bandwidth_hz",
+            "force_tangential_scale",
+            "master_damping",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"controller.{name} must be non-negative, got {getattr(self, name)}")
         if self.orientation_mode not in ("full", "position", "tool_axis"):

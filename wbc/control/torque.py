@@ -53,6 +53,12 @@ DEFAULT_KI = (160.0, 240.0, 100.0, 20.0, 10.0, 10.0)  # N·m/(rad·s)
 DEFAULT_KD = (8.0, 14.0, 5.5, 0.6, 0.3, 0.25)  # N·m·s/rad
 #: Largest |K_I ∫e| per joint: a fifth of the module's peak torque.
 DEFAULT_INTEGRAL_SHARE = 0.2
+#: Share of each module's peak torque that the reference's own motion (M q̈_ref + C q̇ q̇ + g + B q̇) may
+#: ask; the rest is left to the feedback terms and to what the model does not know.
+DEFAULT_TORQUE_SHARE = 0.8
+#: Every joint may always accelerate (to brake, above all) with this share of its peak torque over its
+#: inertia, even where gravity and Coriolis leave less.
+DEFAULT_ACCELERATION_FLOOR = 0.1
 #: A joint integrates only while |e| is below this (rad): the integral removes small steady model
 #: errors in free motion, but a tool held back by a contact (errors of degrees) does not wind it up —
 #: a wound-up integral would keep pushing after the contact ends and make the master/slave loop, which
@@ -185,6 +191,25 @@ class TorqueController:
         self._kernel.inverse_dynamics(q, dq, ddq, self._model_tau)
         return self._model_tau
 
+    def acceleration_bounds(
+        self,
+        q: np.ndarray,
+        dq: np.ndarray,
+        out: np.ndarray,
+        share: float = DEFAULT_TORQUE_SHARE,
+        floor: float = DEFAULT_ACCELERATION_FLOOR,
+    ) -> float:
+        """The joint accelerations the modules' torque allows at (q, q̇), into ``out`` (rad/s²):
+
+            h = rnea(q, q̇, 0) + B q̇,   b_j = share·τ_j − |h_j|,   w_j = max(b_j, 0) / M_jj
+            s = min(1, min_j b_j / Σ_i |M_ji| w_i),   a_j = max(s w_j, floor·τ_j / M_jj)
+
+        (M with the armature). Every q̈ with |q̈_i| ≤ s w_i then needs |M q̈ + h|_j ≤ share·τ_j on every
+        joint at once, whatever the signs: the worst case of a box is Σ_i |M_ji| a_i. Each joint gets
+        the same fraction s of what it could do alone. The floor keeps a joint able to brake where
+        gravity and Coriolis already take its whole share (s = 0). Returns s."""
+        return self._kernel.acceleration_bounds(q, dq, share, floor, out)
+
     def gravity(self, q: np.ndarray) -> np.ndarray:
         """g(q), the torque that holds the arm still at q (a fresh array)."""
         g = np.zeros(self.n)
@@ -209,6 +234,11 @@ class TorqueController:
     def reset(self) -> None:
         """Clear the integrator and the last-good memory (e.g. on engage)."""
         self._kernel.reset()
+
+    def hold_integral(self, hold: bool) -> None:
+        """Freeze the integrator at its value (``hold``) or let it integrate again: the controller holds it
+        while a contact holds the tool back, so it never winds up against the contact."""
+        self._kernel.set_integrating(not hold)
 
     @property
     def integral_torque(self) -> np.ndarray:

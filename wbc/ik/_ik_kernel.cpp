@@ -111,7 +111,7 @@ struct BoxLimit {
   int kind = kVelocity;
   bool soft = false;
   RowMatrix bounds;  // (2, nv): velocity bounds, or position bounds [q_min + m; q_max − m]
-  Vector acceleration;
+  Array acceleration;  // (nv,): the limit's own buffer, read at every solve (its owner may refill it)
   double gain = 1.0;
 };
 
@@ -214,7 +214,7 @@ class IKKernel {
     limit.soft = soft;
     limit.gain = gain;
     if (kind == kAcceleration) {
-      limit.acceleration = to_vector(acceleration, nv_, "acceleration limit");
+      limit.acceleration = bind_buffer(acceleration, nv_, "acceleration limit");
     } else {
       if (bounds.ndim() != 2 || bounds.shape(0) != 2 || bounds.shape(1) != nv_)
         throw std::invalid_argument("limit bounds must have shape (2, nv)");
@@ -604,9 +604,11 @@ class IKKernel {
           bounds.row(0) = (limit.bounds.row(0) - q.transpose()) * (limit.gain / dt);
           bounds.row(1) = (limit.bounds.row(1) - q.transpose()) * (limit.gain / dt);
           break;
-        default:
-          bounds.row(0) = previous_velocity_.transpose() - limit.acceleration.transpose() * dt;
-          bounds.row(1) = previous_velocity_.transpose() + limit.acceleration.transpose() * dt;
+        default: {
+          const Eigen::Map<const Eigen::RowVectorXd> acceleration(limit.acceleration.data(), nv_);
+          bounds.row(0) = previous_velocity_.transpose() - acceleration * dt;
+          bounds.row(1) = previous_velocity_.transpose() + acceleration * dt;
+        }
       }
       if (first) {
         box_ = bounds;

@@ -31,6 +31,10 @@ from sim.network import ImpairedLink, NetworkConfig
 from sim.touch_sim import SimulatedTouch, Waypoint
 from wbc.link.udp import UdpLink
 
+#: Damping the master renders on its own (N·s/m), below the Touch's stable 4 N·s/m: it dissipates what
+#: a force arriving late would otherwise give back to the hand, so the passivity controller seldom has
+#: to cut the force (which the operator feels as a buzz).
+MASTER_DAMPING = 1.0
 #: The master stops rendering a force that has not been refreshed for this long (s).
 FORCE_TIMEOUT_S = 0.02
 #: How long the master process may take to start (spawn, imports, socket) before it counts as failed (s).
@@ -38,7 +42,8 @@ START_TIMEOUT_S = 60.0
 
 
 class MasterStation:
-    """The master's side of one cycle: send the newest stylus sample, render the newest force."""
+    """The master's side of one cycle: send the newest stylus sample, render the newest force plus
+    the master's own damping, through the passivity layer."""
 
     def __init__(
         self,
@@ -47,15 +52,21 @@ class MasterStation:
         dt: float,
         passivity: bool = True,
         advance: Callable[[float], object] | None = None,
+        damping: float = MASTER_DAMPING,
     ) -> None:
-        """``advance(dt)`` steps a simulated device (None for a real one, whose servo loop is its own)."""
+        """``advance(dt)`` steps a simulated device (None for a real one, whose servo loop is its own);
+        ``damping`` (N·s/m) is rendered against the stylus velocity."""
+        if not (math.isfinite(damping) and damping >= 0.0):
+            raise ValueError(f"MasterStation.damping must be finite and ≥ 0 (N·s/m), got {damping!r}")
         self.device = device
         self.link = link
         self.dt = dt
         self.advance = advance
         self.passivity = PassivityController(dt, enabled=passivity)
+        self.damping = float(damping)
         self.command = np.zeros(3)
         self.rendered = np.zeros(3)
+        self._damped = np.zeros(3)
         self._at_rest = np.zeros(3)  # the device velocity while no sample has been read
         self.sample: MasterSample | None = None
         self.send_errors = 0
@@ -77,7 +88,9 @@ class MasterStation:
         elif now - self._force_time > FORCE_TIMEOUT_S:
             self.command[:] = 0.0
         velocity = self.sample.velocity if self.sample is not None else self._at_rest
-        self.rendered[:] = self.passivity.update(self.command, velocity)
+        np.multiply(velocity, -self.damping, out=self._damped)
+        self._damped += self.command
+        self.rendered[:] = self.passivity.update(self._damped, velocity)
         self.device.write_force(self.rendered)
 
 
@@ -95,6 +108,7 @@ class MasterJob:
     network: NetworkConfig
     max_age: float
     cycles: int
+    damping: float = MASTER_DAMPING
 
 
 @dataclass
@@ -184,8 +198,13 @@ def _serve(job: MasterJob, connection: Connection) -> None:
     record."""
     try:
         touch = SimulatedTouch(job.waypoints)
-        link = ImpairedLink(UdpLink.master_end(job.peer, max_age=job.max_age), job.network)
-        station = MasterStation(touch, link, job.dt, job.passivity, advance=touch.step)
+        # The link stamps each packet with its cycle's due time t₀ + k·dt: the instant the hand was where
+        # the sample says, even when a late cycle is caught up (sent after its time, with the ones after).
+        due = [0.0]
+        link = ImpairedLink(
+            UdpLink.master_end(job.peer, max_age=job.max_age, clock=lambda: due[0]), job.network
+        )
+        station = MasterStation(touch, link, job.dt, job.passivity, advance=touch.step, damping=job.damping)
         rendered, energy = np.zeros((job.cycles, 3)), np.zeros(job.cycles)
         connection.send(("ready", None))
         t0 = connection.recv()
@@ -196,12 +215,12 @@ def _serve(job: MasterJob, connection: Connection) -> None:
             if connection.poll():
                 cycles = k
                 break
-            due = t0 + k * dt
+            due[0] = t0 + k * dt
             now = clock()
-            if now < due:
-                time.sleep(due - now)
+            if now < due[0]:
+                time.sleep(due[0] - now)
                 now = clock()
-            elif now > due + dt:
+            elif now > due[0] + dt:
                 late += 1
             station.tick(now)
             rendered[k] = station.rendered

@@ -87,7 +87,9 @@ def run_master(
         advance = None
     else:
         raise ValueError(f"unknown master device {device!r}; use 'touch' or 'sim'")
-    station = MasterStation(touch, link, settings.dt, settings.passivity, advance=advance)
+    station = MasterStation(
+        touch, link, settings.dt, settings.passivity, advance=advance, damping=settings.master_damping
+    )
     with _stop_on_signals() as stop:
         try:
             misses = _run_paced(station.tick, settings.dt, duration, stop)

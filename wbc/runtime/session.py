@@ -146,7 +146,7 @@ def _bind_signals(
     t: np.ndarray,
 ) -> None:
     out = slave.controller.output
-    reference = slave.controller.smoother.reference
+    reference = slave.controller.joint_reference.reference
     state = slave.backend.read()  # the backend refills this same object every cycle
     recorder.bind("t", t)
     recorder.bind("q", state.q)
@@ -155,14 +155,18 @@ def _bind_signals(
     recorder.bind("q_ref", reference.q)
     recorder.bind("dq_ref", reference.dq)
     recorder.bind("ddq_ref", reference.ddq)
+    recorder.bind("ddq_limit", out.acceleration_limit)
     recorder.bind("tau", out.command.tau)
     recorder.bind("target_pos", out.target_position)
     recorder.bind("target_rot", out.target_rotation)
+    recorder.bind("ik_target_pos", out.ik_target_position)
+    recorder.bind("press_force", out.press_force)
     recorder.bind("ee_pos", out.tool_position)
     recorder.bind("ee_rot", out.tool_rotation)
     recorder.bind("engaged", out.flags[0:1])
     recorder.bind("hold", out.flags[1:2])
     recorder.bind("ik_ok", out.flags[2:3])
+    recorder.bind("governed", out.flags[4:5])
     recorder.bind("wrench", out.wrench)
     recorder.bind("contact_force", world.contact_wrench()[:3])
     recorder.bind("cycle_us", out.compute_us)
@@ -206,11 +210,22 @@ def run_sim(
         touch = SimulatedTouch(scenario.master.waypoints)
         master_end = UdpLink.master_end(slave_end.address, clock=clock, max_age=max_age)
         master_link = ImpairedLink(master_end, net)
-        master = MasterStation(touch, master_link, dt, settings.passivity, advance=touch.step)
+        master = MasterStation(
+            touch, master_link, dt, settings.passivity, advance=touch.step, damping=settings.master_damping
+        )
     else:
         capacity = 2 * n_cycles + 1000  # the slave's loop lags the master's clock by its deadline misses
         waypoints = tuple(scenario.master.waypoints)
-        job = MasterJob(waypoints, slave_end.address, dt, settings.passivity, net, max_age, capacity)
+        job = MasterJob(
+            waypoints,
+            slave_end.address,
+            dt,
+            settings.passivity,
+            net,
+            max_age,
+            capacity,
+            settings.master_damping,
+        )
 
     recorder = Recorder(n_cycles)
     _bind_signals(recorder, slave, master, world, sim_time)
@@ -301,7 +316,7 @@ def run_sim(
         packets_lost=counters.lost,
         watchdog_trips=controller.counters.watchdog_trips,
         ik_fallbacks=controller.counters.ik_fallbacks,
-        smoother_errors=controller.counters.smoother_errors,
+        smoother_errors=controller.counters.reference_errors,
         retarget_rejections=controller.retargeter.counters.rejected,
         passivity_activations=activations,
         min_passivity_energy_j=float(np.min(signals["po_energy"])) if len(signals["t"]) else 0.0,
