@@ -80,6 +80,15 @@ def max_static_wrench(effort: np.ndarray, lever: float = a2085.LINK_EXTENSION) -
     return strongest / lever, strongest
 
 
+#: How deep (m) the start configuration may put any link into an obstacle or the table: a tool resting on
+#: a surface touches it, one that starts inside would be flung out by the contact.
+MAX_START_PENETRATION = 1e-3
+
+
+class StartInsideObstacleError(ValueError):
+    """The arm's start configuration lies inside an obstacle (the message names it and the depth)."""
+
+
 @dataclass
 class Table:
     """A box table; its top is the plane z = 0 of the base frame, and the floor lies ``height`` below."""
@@ -392,6 +401,23 @@ class MujocoWorld:
             if tool not in (m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]):
                 count += 1
         return count
+
+    def check_start(self, max_penetration: float = MAX_START_PENETRATION) -> None:
+        """Raise :class:`StartInsideObstacleError` if, at the current configuration, any moving link — the
+        tool included — is more than ``max_penetration`` (m) inside an obstacle or the table."""
+        m, d = self.model, self.data
+        moving = [int(g) for g in self.arm_geoms if m.body_weldid[m.geom_bodyid[g]] != 0]
+        surfaces = [
+            (f"obstacle {o.name!r}", int(g)) for o, g in zip(self.obstacles, self.obstacle_geoms, strict=True)
+        ]
+        surfaces.append(("the table", m.geom("table").id))
+        for label, surface in surfaces:
+            depth = -min(mujoco.mj_geomDistance(m, d, g, surface, 1.0, self._fromto) for g in moving)
+            if depth > max_penetration:
+                raise StartInsideObstacleError(
+                    f"the start configuration (robot.q0) puts the arm {1e3 * depth:.1f} mm inside {label}; "
+                    f"at most {1e3 * max_penetration:.0f} mm is allowed: move robot.q0 or the obstacle"
+                )
 
     def distances(self, distmax: float = 1.0) -> np.ndarray:
         """Per obstacle, :meth:`distance` (a buffer refilled on every call)."""

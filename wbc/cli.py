@@ -25,6 +25,11 @@ HEADLINE = (
     "max_contact_force_n",
     "max_master_force_n",
     "force_reflection_rms_error_n",
+    "tracking_delay_ms",
+    "contact_breaks",
+    "contact_force_cv",
+    "impact_ratio",
+    "master_force_cv",
     "cycle_median_us",
     "cycle_p99_us",
     "deadline_misses",
@@ -122,7 +127,7 @@ def _replay(args: argparse.Namespace) -> int:
 
     rotation = np.array(metrics.get("rotation", np.eye(3).ravel())).reshape(3, 3)
     period = float(np.median(np.diff(signals["t"][:, 0]))) if len(signals["t"]) > 1 else 1e-3
-    paths = plot_run(signals, out, float(metrics.get("force_scale", 1.0)), rotation, period)
+    paths = plot_run(signals, out, float(metrics.get("force_scale", 1.0)), rotation, period, metrics)
     print(f"replayed {len(signals['t'])} cycles from {args.log}")
     _print_metrics(metrics, {p.stem: p for p in paths})
     return 0

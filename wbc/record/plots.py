@@ -17,7 +17,17 @@ def _shade_engaged(ax: plt.Axes, t: np.ndarray, engaged: np.ndarray) -> None:
         ax.axvspan(t[start], t[stop - 1], color="tab:green", alpha=0.08, lw=0)
 
 
-def plot_tracking(signals: dict[str, np.ndarray], path: Path) -> None:
+def _figures(metrics: dict | None, *pairs: tuple[str, str, str]) -> str:
+    """``label value unit`` for each (label, metrics key, format) present in ``metrics``."""
+    if not metrics:
+        return ""
+    shown = [
+        f"{label} {format(metrics[key], fmt)}" for label, key, fmt in pairs if metrics.get(key) is not None
+    ]
+    return ": " + ", ".join(shown) if shown else ""
+
+
+def plot_tracking(signals: dict[str, np.ndarray], path: Path, metrics: dict | None = None) -> None:
     t, engaged = signals["t"][:, 0], signals["engaged"][:, 0] > 0.5
     fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
     for i, (ax, axis) in enumerate(zip(axes[:3], "xyz", strict=True)):
@@ -31,7 +41,16 @@ def plot_tracking(signals: dict[str, np.ndarray], path: Path) -> None:
     axes[3].plot(t, error, "tab:blue", lw=1.0)
     axes[3].set_ylabel("|error| [mm]")
     axes[3].set_xlabel("time [s]  (green: clutch engaged)")
-    fig.suptitle("End-effector target vs actual")
+    fig.suptitle(
+        "End-effector target vs actual"
+        + _figures(
+            metrics,
+            ("free-motion RMS", "position_rms_mm", ".2f"),
+            ("mm, peak", "position_max_mm", ".2f"),
+            ("mm, delay", "tracking_delay_ms", ".0f"),
+        )
+        + (" ms" if metrics and metrics.get("tracking_delay_ms") is not None else "")
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -41,7 +60,7 @@ def plot_joints(signals: dict[str, np.ndarray], path: Path) -> None:
     t = signals["t"][:, 0]
     fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
     for j, ax in enumerate(axes.T.ravel()):
-        ax.plot(t, np.degrees(signals["q_ref"][:, j]), "k--", lw=1.2, label="reference (ruckig)")
+        ax.plot(t, np.degrees(signals["q_ref"][:, j]), "k--", lw=1.2, label="reference (IK)")
         ax.plot(t, np.degrees(signals["q"][:, j]), "tab:red", lw=1.0, label="measured")
         ax.set_ylabel(f"J{j + 1} [deg]")
     axes[0, 0].legend(fontsize=8)
@@ -53,14 +72,33 @@ def plot_joints(signals: dict[str, np.ndarray], path: Path) -> None:
     plt.close(fig)
 
 
-def plot_forces(signals: dict[str, np.ndarray], force_scale: float, rotation: np.ndarray, path: Path) -> None:
+def plot_forces(
+    signals: dict[str, np.ndarray],
+    force_scale: float,
+    rotation: np.ndarray,
+    path: Path,
+    metrics: dict | None = None,
+) -> None:
     t = signals["t"][:, 0]
     contact = signals["contact_force"]
     expected = force_scale * contact @ rotation
     command, rendered = signals["master_command"], signals["master_force"]
     fig, axes = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
     axes[0].plot(t, np.linalg.norm(contact, axis=1), "tab:red", lw=1.0, label="|contact force| at the tool")
+    if "press_force" in signals:
+        axes[0].plot(t, signals["press_force"][:, 0], "k--", lw=1.0, label="press force commanded")
     axes[0].set_ylabel("slave [N]")
+    axes[0].set_title(
+        "press"
+        + _figures(
+            metrics,
+            ("breaks", "contact_breaks", "d"),
+            ("force CV", "contact_force_cv", ".1%"),
+            ("impact / steady", "impact_ratio", ".2f"),
+            ("Touch force CV", "master_force_cv", ".1%"),
+        ),
+        fontsize=9,
+    )
     axes[0].legend(fontsize=8)
     for i, axis in enumerate("xyz"):
         axes[1].plot(t, expected[:, i], "--", lw=1.2, color=f"C{i}", label=f"scale x contact, Touch {axis}")
@@ -101,12 +139,17 @@ def plot_cycle_times(signals: dict[str, np.ndarray], period_s: float, path: Path
 
 
 def plot_run(
-    signals: dict[str, np.ndarray], out: Path, force_scale: float, rotation: np.ndarray, period_s: float
+    signals: dict[str, np.ndarray],
+    out: Path,
+    force_scale: float,
+    rotation: np.ndarray,
+    period_s: float,
+    metrics: dict | None = None,
 ) -> list[Path]:
-    """All four pictures into ``out``; returns their paths."""
+    """All four pictures into ``out`` (``metrics``, if given, titles them); returns their paths."""
     paths = [out / "tracking.png", out / "joints.png", out / "forces.png", out / "cycle_times.png"]
-    plot_tracking(signals, paths[0])
+    plot_tracking(signals, paths[0], metrics)
     plot_joints(signals, paths[1])
-    plot_forces(signals, force_scale, rotation, paths[2])
+    plot_forces(signals, force_scale, rotation, paths[2], metrics)
     plot_cycle_times(signals, period_s, paths[3])
     return paths

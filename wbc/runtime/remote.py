@@ -116,6 +116,7 @@ def run_slave(
     if backend == "mujoco":
         world = MujocoWorld(scenario.obstacles, control_dt=settings.dt, table=table)
         world.reset(np.array(scenario.robot.q0))
+        world.check_start()
         arm, advance, position_command = world, world.step, False
     elif backend == "hebi":
         from robots.devices.hebi import HebiBackend

@@ -193,6 +193,7 @@ def run_sim(
     table = Table()
     world = MujocoWorld(scenario.obstacles, control_dt=dt, table=table, viewer=viewer)
     world.reset(np.array(scenario.robot.q0))
+    world.check_start()
     controller = TeleopController(robot, settings, (*scenario.obstacles, table_obstacle(table)))
 
     sim_time = np.zeros(1)
@@ -366,7 +367,7 @@ def write_outputs(
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {"metrics": out_dir / "metrics.json", "log": out_dir / "log.mcap"}
     paths["metrics"].write_text(json.dumps(metrics, indent=2) + "\n")
-    for path in plot_run(signals, out_dir, settings.force_scale, settings.rotation_matrix, dt):
+    for path in plot_run(signals, out_dir, settings.force_scale, settings.rotation_matrix, dt, metrics):
         paths[path.stem] = path
     write_log(
         paths["log"],
