@@ -54,6 +54,8 @@ from robots.touch import MAX_FORCE, REPORTED_ORIGIN, SERVO_RATE, TouchModel
 TIP_MASS = 0.045
 #: Default stiffness of the operator's grip (N/m): a relaxed human hand holding a pen, 200–500 N/m.
 HAND_STIFFNESS = 300.0
+#: The position resolution the device reports at (m): the Touch's nominal > 450 dpi (0.055 mm).
+DEVICE_RESOLUTION = 0.055e-3
 #: Gimbal offsets of the simulated unit (rad). The study's pitch range θ5 ∈ [−150°, −7°] excludes 0,
 #: so a real unit's pitch zero is not the kinematic zero; the simulated unit takes the offset that
 #: centres that range on the kinematic zero (θ5 + 78.5° ∈ [−71.5°, 71.5°]), so the identity stylus
@@ -246,7 +248,14 @@ class SimulatedTouch:
         hand_damping: float | None = None,
         tip_mass: float = TIP_MASS,
         max_force: float = MAX_FORCE,
+        resolution: float = 0.0,
     ) -> None:
+        """``resolution`` (m): the reported tip position is rounded to it per axis, as a device's encoders
+        quantise it (0, the default: exact; :data:`DEVICE_RESOLUTION` for the Touch's own); the tip's
+        dynamics stay continuous."""
+        if not (_is_number(resolution) and math.isfinite(resolution) and resolution >= 0):
+            raise ValueError(f"resolution must be a finite number ≥ 0 (m), got {resolution!r}")
+        self.resolution = float(resolution)
         for name, value in (
             ("hand_stiffness", hand_stiffness),
             ("tip_mass", tip_mass),
@@ -274,6 +283,7 @@ class SimulatedTouch:
         self._phi = (1.0, 0.0, 0.0, 1.0)
         self._closed = False
         self._sample = MasterSample()
+        self._reported = MasterSample()
         sample = self._sample
         sample.buttons = self.script.sample(0.0, sample.position, np.zeros(3), sample.rotation)
         self._joints: Vec3 = (0.0, 0.0, 0.0)
@@ -294,7 +304,15 @@ class SimulatedTouch:
     def read(self) -> MasterSample | None:
         """The current sample (tip position m, rotation, joint/gimbal angles rad, tip velocity m/s —
         of the tip, not of the gimbal centre — buttons, t s), or None once closed."""
-        return None if self._closed else self._sample
+        if self._closed:
+            return None
+        if self.resolution == 0.0:
+            return self._sample
+        reported, step = self._reported, self.resolution
+        reported.copy_from(self._sample)
+        x, y, z = self._sample.position.tolist()
+        reported.position[:] = (round(x / step) * step, round(y / step) * step, round(z / step) * step)
+        return reported
 
     def write_force(self, force: np.ndarray) -> None:
         """Render ``force`` (N, Touch base frame) from the next step on; a force above the peak

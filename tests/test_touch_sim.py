@@ -11,6 +11,7 @@ from robots.interfaces import MasterDevice
 from robots.touch import MAX_FORCE
 from sim.scenario import load_scenario
 from sim.touch_sim import (
+    DEVICE_RESOLUTION,
     HAND_STIFFNESS,
     OperatorScript,
     SimulatedTouch,
@@ -269,3 +270,22 @@ def test_invalid_script_and_settings():
     with pytest.raises(ValueError, match="dt must be"):
         device.step(0.0)
     assert device.read().t == 0.0
+
+
+def test_positions_are_reported_at_the_devices_resolution_and_the_tip_moves_on_regardless():
+    """Rounded per axis to the encoders' 0.055 mm, the reported position is within half a step of the
+    exact one, takes only multiples of the step, and the tip's own dynamics are those of an exact unit."""
+    script = [Waypoint(0.0, (0.0, 0.0, 0.0)), Waypoint(1.0, (13.7, -4.1, 2.9))]
+    exact, coarse = (
+        SimulatedTouch(script, resolution=0.0),
+        SimulatedTouch(script, resolution=DEVICE_RESOLUTION),
+    )
+    step = coarse.resolution
+    assert step == pytest.approx(0.055e-3)
+    for _ in range(600):
+        exact.step(1e-3)
+        coarse.step(1e-3)
+        true, reported = exact.read().position, coarse.read().position
+        assert np.all(np.abs(reported - true) <= step / 2 + 1e-15)
+        np.testing.assert_allclose(reported / step, np.round(reported / step), atol=1e-9)
+        np.testing.assert_array_equal(coarse.read().velocity, exact.read().velocity)

@@ -113,7 +113,7 @@ class ContactGuard:
             self.force[k] = force
             if depth < 0.0:
                 goal.position -= outward * depth
-                goal.velocity -= outward * min(float(outward @ goal.velocity), 0.0)
+                goal.velocity -= outward * float(outward @ goal.velocity)
             if force > 0.0:
                 pressing = True
                 self.normals[k] = outward
