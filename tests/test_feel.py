@@ -365,3 +365,18 @@ def test_the_press_holds_over_a_delayed_link():
     assert m["contact_breaks"] == 0
     assert m["contact_force_cv"] <= 0.10
     assert m["min_passivity_energy_j"] >= -1e-9
+
+
+def test_a_released_press_lets_go_as_gently_as_it_pressed():
+    guard = ContactGuard([BLOCK], a2085.TOOL_TIP_RADIUS, DT, stiffness=800.0, max_penetration=0.01)
+    tool = np.array([0.45, 0.02, TOP])
+    for _ in range(300):
+        goal = ConditionedTarget()
+        goal.position[:] = (0.45, 0.02, TOP - 0.02)
+        guard.press(tool, goal)
+    forces = []
+    while guard.pressing:
+        guard.relax()
+        forces.append(float(-guard.press_wrench(tool)[2]))
+    assert forces[0] == pytest.approx(8.0 - 60.0 * DT) and forces[-1] == 0.0
+    assert np.all(np.diff(forces) >= -60.0 * DT - 1e-12)  # no faster than it rose

@@ -119,6 +119,13 @@ class ContactGuard:
                 self.normals[k] = outward
         self.pressing = pressing
 
+    def relax(self) -> None:
+        """No operator presses (the clutch is released, the master silent): every press force ramps down
+        at its rate, the normals kept, so the tool is let go of as gently as it was pressed."""
+        np.maximum(self.force - self.force_step, 0.0, out=self.force)
+        self.pressing = bool(np.any(self.force > 0.0))
+        self.governed = False
+
     def govern(self, position: np.ndarray, aim: np.ndarray, gain: float) -> None:
         """The governed approach, on ``aim`` (m, in place) from the reference tool ``position`` while that is
         outside the obstacle; ``gain`` is the share α of the error the IK closes per step.

@@ -245,6 +245,9 @@ class TeleopController:
             self.contact_guard.press(out.tool_position, goal)  # the last cycle's measured tool
             self.approach.aim(tool.translation, tool.rotation, goal)
             self.contact_guard.govern(tool.translation, self.approach.position, self.approach.gain)
+        else:
+            self.contact_guard.relax()  # nobody is pressing: the press force ramps down
+        out.press_force[0] = self.contact_guard.force.max(initial=0.0)
         t_retarget = clock()
 
         # IK while following; otherwise brake to rest and hold, with q_ik on the held reference.
@@ -257,7 +260,6 @@ class TeleopController:
                 self._following = True
             self.pose_task.set_target(self.approach.position, self.approach.rotation)
             out.ik_target_position[:] = self.approach.position
-            out.press_force[0] = self.contact_guard.force.max(initial=0.0)
             bounds = self.acceleration_limit.acceleration
             self.torque.acceleration_bounds(self.reference.q, joint_reference.reference.dq, bounds)
             if self.settings.acceleration_scale != 1.0:
@@ -283,21 +285,21 @@ class TeleopController:
         if not reference.ok:
             self.counters.reference_errors += 1
 
-        # Torque layer, and the press's wrench through Jᵀ (its integrator stands still while pressing).
-        pressing = self.contact_guard.pressing and self.mode is Mode.FOLLOW
+        # Torque layer, and the press's wrench through Jᵀ. While pressing the integrator stands still, and
+        # the reference's acceleration feed-forward is dropped: a pressed tool is held by the contact, not
+        # free to accelerate, and M q̈_ref of its sideways motion would only push the contact.
+        pressing = self.contact_guard.pressing
         self.torque.hold_integral(pressing)
+        ddq = self._no_acceleration if pressing else reference.ddq
         q_finite = all_finite(state.q)
         if not (q_finite and all_finite(state.dq)):
             self.counters.bad_states += 1
         command = out.command
         if self.position_command:
-            command.tau[:] = self.torque.feedforward_effort(state.q, reference.dq, reference.ddq)
+            command.tau[:] = self.torque.feedforward_effort(state.q, reference.dq, ddq)
             command.q[:] = reference.q
             command.dq[:] = reference.dq
         else:
-            # A pressed tool is held by the contact, not free to accelerate: the inertial feed-forward
-            # M q̈_ref of the reference's sideways motion would only push the contact.
-            ddq = self._no_acceleration if pressing else reference.ddq
             command.tau[:] = self.torque.compute(state.q, state.dq, reference.q, reference.dq, ddq)
         if q_finite:
             placement = self._tool_pose(self._measured, state.q)
