@@ -28,6 +28,10 @@ over ``ramp_time`` instead of stepping, and starts at 0 so forces rise gently wh
 created (CHAI3D ramps forces in over 2 s). Non-finite input drops the force to zero at once (safe
 output, counted) — the one place a step is allowed.
 
+Changing k or g while running (:meth:`ForceRenderer.set_force_scale`,
+:meth:`ForceRenderer.set_force_feedback`, e.g. from the operator's keys over the link): k moves
+linearly to its new value over ``ramp_time``, g ramps as above, so neither steps the force.
+
 The rate limit keeps steps ≤ ρ·Δt; only the exact thermal budget clamp may cut further.
 """
 
@@ -102,6 +106,8 @@ class ForceRenderer:
                 f"peak_force ({peak_force})"
             )
         self.force_scale = float(scale)
+        self._scale_goal = self.force_scale
+        self._scale_rate = 0.0  # |Δk| per second while ramping to _scale_goal
         self.peak_force = float(peak_force)
         self.continuous_force = float(continuous_force)
         self.thermal_time_constant = float(thermal_time_constant)
@@ -123,6 +129,24 @@ class ForceRenderer:
         """√h: the running RMS of the rendered force (N), held ≤ ``continuous_force``."""
         return math.sqrt(self.thermal_state)
 
+    @property
+    def force_scale_goal(self) -> float:
+        """The force scale k is ramping to (equal to :attr:`force_scale` when not ramping)."""
+        return self._scale_goal
+
+    def set_force_scale(self, scale: float) -> None:
+        """Make k go to ``scale`` (finite, > 0), linearly over ``ramp_time``."""
+        if not (isinstance(scale, int | float) and math.isfinite(scale) and scale > 0.0):
+            raise ValueError(f"ForceRenderer.force_scale must be finite and > 0, got {scale!r}")
+        self._scale_goal = float(scale)
+        self._scale_rate = abs(self._scale_goal - self.force_scale) / self.ramp_time
+
+    def set_force_feedback(self, enabled: bool) -> None:
+        """Force feedback on or off; the gate g ramps there over ``ramp_time``."""
+        if enabled != self.enabled:
+            self.enabled = bool(enabled)
+            self.counters.toggles += 1
+
     def reset(self) -> None:
         """Zero force, gate closed (it ramps in again if enabled), thermal state cold."""
         self.force[:] = 0.0
@@ -141,6 +165,12 @@ class ForceRenderer:
         goal = 1.0 if self.enabled else 0.0
         ramp = dt / self.ramp_time
         self.gain = min(goal, self.gain + ramp) if goal > self.gain else max(goal, self.gain - ramp)
+        if self.force_scale != self._scale_goal:
+            step, to_go = self._scale_rate * dt, self._scale_goal - self.force_scale
+            if abs(to_go) <= step:
+                self.force_scale = self._scale_goal
+            else:
+                self.force_scale += math.copysign(step, to_go)
         a = -math.expm1(-dt / self.thermal_time_constant)
         force = self.force
         contact = wrench_or_force.tolist()[:3]

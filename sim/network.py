@@ -12,7 +12,9 @@ quantised to that cycle. With independent delays later packets may overtake earl
 predecessor. The random stream is seeded, so a run is reproducible.
 
 It wraps anything shaped like ``wbc.link.udp.UdpLink`` (``encode``, ``send_bytes``, ``poll``,
-``counters``, ``close``, ``clock``), without importing it (``sim`` sits below ``wbc``).
+``take_control``, ``counters``, ``close``, ``clock``), without importing it (``sim`` sits below
+``wbc``). A link with no session yet encodes nothing (``encode`` returns None): such a message never
+enters the network, and ``send`` returns False.
 """
 
 from __future__ import annotations
@@ -28,7 +30,9 @@ from typing import Any, Protocol
 class _EncodingLink(Protocol):
     clock: Callable[[], float]
 
-    def encode(self, msg: Any) -> bytes | bytearray | memoryview: ...
+    def encode(self, msg: Any) -> bytes | bytearray | memoryview | None: ...
+
+    def take_control(self) -> Any | None: ...
 
     def send_bytes(self, data: bytes | bytearray | memoryview) -> bool: ...
 
@@ -121,12 +125,17 @@ class ImpairedLink:
         """Encode ``msg`` now; drop it or schedule it. True: the network took it (even if it loses it)."""
         if self._passthrough:
             data = self.link.encode(msg)
+            if data is None:
+                return False
             self.impairment.offered += 1
             self.link.send_bytes(data)
             self.impairment.released += 1
             return True
         now = self.link.clock()
-        data = bytes(self.link.encode(msg))
+        encoded = self.link.encode(msg)
+        if encoded is None:
+            return False
+        data = bytes(encoded)
         self.impairment.offered += 1
         lost = self._rng.random() < self.config.loss
         delay = self._sample_delay()
@@ -157,6 +166,10 @@ class ImpairedLink:
         if self._queue:
             self.pump(self.link.clock())
         return self.link.poll()
+
+    def take_control(self) -> Any | None:
+        """The wrapped link's newest control message (receiving is untouched)."""
+        return self.link.take_control()
 
     def close(self) -> None:
         """Close the wrapped link; held packets are discarded."""

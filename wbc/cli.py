@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -41,9 +40,47 @@ def _address(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
-def _key(args: argparse.Namespace) -> bytes | None:
-    text = args.key if args.key is not None else os.environ.get(KEY_ENV)
-    return text.encode() if text else None
+def _link(args: argparse.Namespace, master: bool):
+    """The key and the link options of ``teleop master``/``teleop slave`` (wbc.link.keys: fail closed)."""
+    from wbc.link.keys import LinkConfigError, check_exposure, load_key, refuse_key_argument
+    from wbc.link.zenoh_link import endpoint_host
+    from wbc.runtime.remote import LinkOptions
+
+    if args.key is not None:
+        refuse_key_argument()
+    key = load_key(args.key_file)
+    listen, connect = tuple(args.listen or ()), tuple(args.connect or ())
+    if args.link == "udp":
+        if master and args.to is None:
+            raise LinkConfigError("--to HOST:PORT: the slave's address is needed over UDP")
+        if connect or (master and listen):
+            raise LinkConfigError("--connect (and a master's --listen) are Zenoh endpoints: add --link zenoh")
+        if not master and len(listen) > 1:
+            raise LinkConfigError("--listen: one HOST:PORT over UDP")
+        try:
+            address = args.to if master else _address(listen[0] if listen else "127.0.0.1:47000")
+        except argparse.ArgumentTypeError as error:
+            raise LinkConfigError(f"--listen: {error}") from None
+        hosts = [("--to" if master else "--listen", address[0])]
+        options = LinkOptions("udp", address, remote=args.remote)
+    else:
+        if master and args.to is not None:
+            raise LinkConfigError("--to is the UDP address; over Zenoh give --connect or --listen endpoints")
+        if not listen and not connect:
+            listen = () if master else ("tcp/127.0.0.1:7447",)
+            connect = ("tcp/127.0.0.1:7447",) if master else ()
+        hosts = []
+        for option, endpoints in (("--listen", listen), ("--connect", connect)):
+            for endpoint in endpoints:
+                try:
+                    hosts.append((option, endpoint_host(endpoint)))
+                except ValueError as error:
+                    raise LinkConfigError(f"{option}: {error}") from None
+        options = LinkOptions("zenoh", listen=listen, connect=connect, remote=args.remote)
+    warnings = {check_exposure(option, host, key, args.insecure) for option, host in hosts}
+    for warning in sorted(w for w in warnings if w):
+        print(warning, file=sys.stderr)
+    return key, options
 
 
 def _scenario(args: argparse.Namespace):
@@ -84,8 +121,17 @@ def _demo(args: argparse.Namespace) -> int:
 def _master(args: argparse.Namespace) -> int:
     from wbc.runtime.remote import run_master
 
+    key, link = _link(args, master=True)
     result = run_master(
-        _scenario(args), args.to, args.device, _key(args), args.lib, args.duration, args.remote
+        _scenario(args),
+        args.to,
+        args.device,
+        key,
+        args.lib,
+        args.duration,
+        args.remote,
+        link=link,
+        feedback_timeout=args.feedback_timeout,
     )
     print(json.dumps(result, indent=2))
     return 0
@@ -94,8 +140,9 @@ def _master(args: argparse.Namespace) -> int:
 def _slave(args: argparse.Namespace) -> int:
     from wbc.runtime.remote import run_slave
 
+    key, link = _link(args, master=False)
     metrics = run_slave(
-        _scenario(args), args.listen, args.backend, _key(args), args.out, args.duration, args.remote
+        _scenario(args), link.address, args.backend, key, args.out, args.duration, args.remote, link=link
     )
     print(json.dumps(metrics, indent=2))
     if args.out is not None:
@@ -134,6 +181,36 @@ def _models(args: argparse.Namespace) -> int:
     return main(args.configs)
 
 
+def _link_arguments(parser: argparse.ArgumentParser, master: bool) -> None:
+    """The link options both remote halves share (README, "Two hosts")."""
+    parser.add_argument("--link", choices=("udp", "zenoh"), default="udp", help="transport (default udp)")
+    listen_help = (
+        "Zenoh endpoint to listen on (repeatable)"
+        if master
+        else "UDP HOST:PORT to bind (default 127.0.0.1:47000), or with --link zenoh an endpoint such as "
+        "tcp/127.0.0.1:7447 (repeatable; default tcp/127.0.0.1:7447)"
+    )
+    parser.add_argument("--listen", action="append", metavar="ADDRESS", help=listen_help)
+    parser.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to, e.g. tcp/slave-host:7447 (repeatable"
+        + ("; default tcp/127.0.0.1:7447)" if master else ")"),
+    )
+    parser.add_argument(
+        "--key-file",
+        type=Path,
+        metavar="PATH",
+        help=f"file holding the shared key, >= 16 bytes (else ${KEY_ENV})",
+    )
+    parser.add_argument("--key", help=argparse.SUPPRESS)  # refused with a pointer (wbc.link.keys)
+    parser.add_argument(
+        "--insecure", action="store_true", help="allow a non-loopback address without a key (warned)"
+    )
+    parser.add_argument("--remote", action="store_true", help="peer on another host: ages from round trips")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="teleop",
@@ -168,30 +245,28 @@ def build_parser() -> argparse.ArgumentParser:
 
     master = sub.add_parser("master", help="the master side alone, sending to a slave process")
     master.add_argument("--device", choices=("touch", "sim"), default="sim", help="real Touch or simulated")
-    master.add_argument("--to", type=_address, required=True, metavar="HOST:PORT", help="the slave's address")
+    master.add_argument("--to", type=_address, metavar="HOST:PORT", help="the slave's address (UDP)")
     master.add_argument("--scenario", type=Path, help="scenario JSON (operator script and retargeting)")
-    master.add_argument("--key", help=f"shared HMAC key, >= 16 characters (default: ${KEY_ENV}, else none)")
+    _link_arguments(master, master=True)
+    master.add_argument(
+        "--feedback-timeout",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="give up (exit status 1) after this many seconds without the slave's feedback (default 5)",
+    )
     master.add_argument("--lib", help="path to libHD.so (default: $WBC_LIBHD, then the system library)")
     master.add_argument("--duration", type=float, help="seconds to run (default: the scenario's, or forever)")
-    master.add_argument("--remote", action="store_true", help="peer on another host: ages from round trips")
     master.set_defaults(run=_master)
 
     slave = sub.add_parser("slave", help="the controller and the arm, serving a master process")
     slave.add_argument(
         "--backend", choices=("mujoco", "hebi"), default="mujoco", help="simulated or real arm"
     )
-    slave.add_argument(
-        "--listen",
-        type=_address,
-        default=("127.0.0.1", 47000),
-        metavar="HOST:PORT",
-        help="address to bind (default 127.0.0.1:47000; loopback unless you say otherwise)",
-    )
     slave.add_argument("--out", type=Path, help="write metrics.json (with the packet counters) here on exit")
     slave.add_argument("--scenario", type=Path, help="scenario JSON (obstacles, retargeting, controller)")
-    slave.add_argument("--key", help=f"shared HMAC key, >= 16 characters (default: ${KEY_ENV}, else none)")
     slave.add_argument("--duration", type=float, help="seconds to run (default: until SIGINT/SIGTERM)")
-    slave.add_argument("--remote", action="store_true", help="peer on another host: ages from round trips")
+    _link_arguments(slave, master=False)
     slave.set_defaults(run=_slave)
 
     bench = sub.add_parser(
@@ -213,8 +288,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from wbc.link.keys import LinkConfigError
+    from wbc.runtime.errors import SessionError
+
     args = build_parser().parse_args(argv)
-    return args.run(args)
+    try:
+        return args.run(args)
+    except LinkConfigError as error:  # a refusal: one line, status 2 (as argparse's own errors)
+        print(f"teleop: error: {error}", file=sys.stderr)
+        return 2
+    except SessionError as error:
+        print(f"teleop: error: {error}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

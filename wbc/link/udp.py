@@ -1,119 +1,82 @@
-"""The UDP link between master and slave: send a message, poll for the newest valid one.
+"""The UDP transport of the link: one non-blocking socket per end, the peer pinned in the kernel.
 
-Each end owns one non-blocking UDP socket. ``send`` stamps the packet with the end's clock, the next
-sequence number and the FRI-style echo of the newest peer packet (its ``t_send`` and how long it was
-held), so the peer can measure the round trip
-
-    RTT = now − t_echo − t_hold
-
-on its own clock. ``poll`` drains the socket and returns only the newest valid message; every other
-datagram is either accepted-then-superseded or rejected and counted under a :class:`RejectReason`:
-the codec's checks (size … rotation), then sequence order (duplicate / old, 32-bit serial-number
-arithmetic), then age (stale / from the future). ``poll`` never raises on what arrives.
+The protocol (sessions, order, age, counters) is :class:`wbc.link.endpoint.LinkEndpoint`'s; this module
+moves its datagrams. The master end's socket is ``connect``-ed to the slave's address from the start;
+the slave end ``connect``-s its socket to the master's address when a session is confirmed and
+dissolves the association again (``connect`` to AF_UNSPEC) once that master has been silent for the
+takeover time. A connected UDP socket is delivered only its peer's datagrams: while a session is live,
+a flood from any other address is dropped by the kernel and never costs the control loop a system
+call, nor fills the socket's buffer ahead of the master's packets. (A flood that forges the master's
+own source address still reaches the loop; it is then shed by the session id and tag, at most
+``max_drain`` datagrams per poll.)
 """
 
 from __future__ import annotations
 
-import math
+import ctypes
+import os
 import socket
-import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from enum import StrEnum
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
-from wbc.link.packets import (
-    NO_ECHO,
-    SEQUENCE_MODULUS,
-    Kind,
-    PacketCodec,
-    PacketError,
-    PacketHeader,
-    RejectReason,
+from wbc.link.endpoint import (
+    AgeCheck,
+    LinkCounters,
+    LinkEndpoint,
+    LinkProtocol,
+    sequence_delta,
 )
+from wbc.link.packets import Kind
 
-_HALF_MODULUS = SEQUENCE_MODULUS // 2
+__all__ = ["AgeCheck", "LinkCounters", "LinkProtocol", "UdpLink", "sequence_delta"]
+
 #: Receive buffer: larger than any valid packet, so an oversized datagram shows up as a size error.
 _RX_BUFFER_SIZE = 2048
 
 
-def sequence_delta(new: int, last: int) -> int:
-    """Signed distance ``new − last`` in 32-bit serial-number arithmetic (RFC 1982).
-
-    d = ((new − last + 2³¹) mod 2³²) − 2³¹ ∈ [−2³¹, 2³¹): d > 0 newer, d = 0 duplicate, d < 0 older
-    (the ambiguous d = −2³¹ counts as older).
-    """
-    return (new - last + _HALF_MODULUS) % SEQUENCE_MODULUS - _HALF_MODULUS
+class _SockaddrUnspec(ctypes.Structure):
+    _fields_ = [("family", ctypes.c_ushort), ("data", ctypes.c_char * 14)]
 
 
-class AgeCheck(StrEnum):
-    """How a receiver estimates a packet's age for the ``max_age`` test."""
-
-    #: No age test.
-    NONE = "none"
-    #: age = now − t_send; both ends read the same monotonic clock (same host, or PTP/chrony).
-    SAME_HOST = "same_host"
-    #: age ≈ RTT / 2 from the echoed timestamp; works with unrelated clocks, skipped before the first echo.
-    ECHO = "echo"
+_LIBC = ctypes.CDLL(None, use_errno=True)
 
 
-@dataclass
-class LinkCounters:
-    """What one end of the link has seen; ``received == accepted + rejected_total``.
-
-    ``superseded`` counts accepted packets that a newer one replaced within the same poll; ``lost``
-    counts sequence numbers skipped by accepted packets (dropped or arrived too late).
-    """
-
-    sent: int = 0
-    send_errors: int = 0
-    send_skipped: int = 0
-    received: int = 0
-    receive_errors: int = 0
-    accepted: int = 0
-    superseded: int = 0
-    lost: int = 0
-    rejected: dict[RejectReason, int] = field(default_factory=lambda: dict.fromkeys(RejectReason, 0))
-
-    @property
-    def rejected_total(self) -> int:
-        return sum(self.rejected.values())
-
-    def as_dict(self) -> dict[str, Any]:
-        """Plain, JSON-ready copy (reason names as keys)."""
-        counts = {name: getattr(self, name) for name in self.__dataclass_fields__ if name != "rejected"}
-        counts["rejected"] = {reason.value: n for reason, n in self.rejected.items()}
-        return counts
+def _disconnect(sock: socket.socket) -> None:
+    """Dissolve a UDP socket's association (POSIX: connect to an address of family AF_UNSPEC)."""
+    address = _SockaddrUnspec(socket.AF_UNSPEC)
+    if _LIBC.connect(sock.fileno(), ctypes.byref(address), ctypes.sizeof(address)) != 0:
+        error = ctypes.get_errno()
+        raise OSError(error, f"could not dissolve the UDP association: {os.strerror(error)}")
 
 
-@runtime_checkable
-class LinkProtocol(Protocol):
-    """One end of the master ↔ slave link, as the controller, impairments and tests see it."""
+def _bound_socket(host: str, port: int) -> socket.socket:
+    """A non-blocking UDP socket bound to ``host:port``, an explicit port even when ``port`` is 0.
 
-    def send(self, msg: Any) -> bool:
-        """Send ``msg`` to the peer; False when it could not be handed to the network."""
-        ...
+    Dissolving a UDP association (unpinning) releases a port the kernel picked at ``bind``, but never
+    one the caller named: so an ephemeral port is picked first and then bound by its number."""
+    for _ in range(16):
+        chosen = port
+        if chosen == 0:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+                probe.bind((host, 0))
+                chosen = probe.getsockname()[1]
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.setblocking(False)
+            sock.bind((host, chosen))
+            return sock
+        except OSError:
+            sock.close()
+            if port != 0:
+                raise
+    raise OSError(f"no free UDP port on {host} after 16 tries")
 
-    def poll(self) -> Any | None:
-        """The newest valid message received since the last poll, or None."""
-        ...
 
-    @property
-    def counters(self) -> LinkCounters: ...
+class UdpLink(LinkEndpoint):
+    """One end of the link over UDP: sends ``send_kind`` data packets, receives ``receive_kind`` ones.
 
-    def close(self) -> None: ...
-
-
-class UdpLink:
-    """One end of the link: sends ``send_kind`` packets and receives ``receive_kind`` packets.
-
-    Binds ``host:port`` (loopback and an ephemeral port unless asked otherwise). Packets go to
-    ``peer``; with ``reply_to_sender`` they go to whoever sent the newest valid packet (the slave end).
-    With a ``key``, packets carry an HMAC tag and untagged or wrongly tagged ones are rejected.
-    ``clock`` is the monotonic clock used for stamps and ages (seconds).
-
-    The message returned by :meth:`poll` belongs to the link and stays valid until the next poll;
-    use its ``copy_from`` to keep it.
+    Binds ``host:port`` (loopback and an ephemeral port unless asked otherwise). The master end
+    (``send_kind`` MASTER) sends to ``peer``; the slave end learns its master from the handshake
+    (``reply_to_sender``, the default of :meth:`slave_end`). The other options are the endpoint's.
     """
 
     def __init__(
@@ -125,12 +88,7 @@ class UdpLink:
         port: int = 0,
         peer: tuple[str, int] | None = None,
         reply_to_sender: bool = False,
-        key: bytes | None = None,
-        max_age: float = 0.05,
-        age_check: AgeCheck = AgeCheck.SAME_HOST,
-        clock: Callable[[], float] = time.monotonic,
-        initial_sequence: int = 0,
-        max_drain: int = 256,
+        **options: Any,
     ) -> None:
         if not isinstance(host, str):
             raise TypeError(f"host: expected str, got {type(host).__name__}")
@@ -142,36 +100,23 @@ class UdpLink:
             raise ValueError(f"peer: expected (host, port) or None, got {peer!r}")
         if peer is None and not reply_to_sender:
             raise ValueError("peer: give a peer address, or reply_to_sender=True")
-        if not (math.isfinite(max_age) and max_age > 0.0):
-            raise ValueError(f"max_age: must be finite and > 0 s, got {max_age}")
-        if not callable(clock):
-            raise TypeError("clock: must be callable")
-        if not (isinstance(initial_sequence, int) and 0 <= initial_sequence < SEQUENCE_MODULUS):
-            raise ValueError(f"initial_sequence: must be an int in [0, 2^32), got {initial_sequence!r}")
-        if not (isinstance(max_drain, int) and max_drain >= 1):
-            raise ValueError(f"max_drain: must be an int >= 1, got {max_drain!r}")
-        self._tx_codec = PacketCodec(Kind(send_kind), key)
-        self._rx_codec = PacketCodec(Kind(receive_kind), key)
-        self.age_check = AgeCheck(age_check)
-        self.max_age = max_age
-        self.clock = clock
-        self.reply_to_sender = reply_to_sender
-        self.max_drain = max_drain
-        self._peer = peer
-        self._seq = initial_sequence
-        self._counters = LinkCounters()
+        if (Kind(send_kind), Kind(receive_kind)) not in (
+            (Kind.MASTER, Kind.FEEDBACK),
+            (Kind.FEEDBACK, Kind.MASTER),
+        ):
+            raise ValueError(
+                f"send_kind/receive_kind: MASTER/FEEDBACK or FEEDBACK/MASTER, got {send_kind}/{receive_kind}"
+            )
+        super().__init__(Kind(send_kind) is Kind.MASTER, **options)
         self._rx = bytearray(_RX_BUFFER_SIZE)
         self._rx_view = memoryview(self._rx)
-        self._latest = self._rx_codec.new_message()
-        self._scratch = self._rx_codec.new_message()
-        self._latest_header = PacketHeader()
-        self._scratch_header = PacketHeader()
-        self._rtt = math.nan
-        self.reset_peer()
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._pinned_to: object = None
+        self._sock = _bound_socket(host, port)
         try:
-            self._sock.setblocking(False)
-            self._sock.bind((host, port))
+            self._peer = None
+            if peer is not None:
+                self._peer = (socket.gethostbyname(peer[0]), peer[1])
+                self._sock.connect(self._peer)
         except OSError:
             self._sock.close()
             raise
@@ -183,7 +128,7 @@ class UdpLink:
 
     @classmethod
     def slave_end(cls, **kwargs: Any) -> UdpLink:
-        """The slave's end: receives MasterSample, replies SlaveFeedback to the newest valid sender."""
+        """The slave's end: receives MasterSample from the master of its session, replies SlaveFeedback."""
         kwargs.setdefault("reply_to_sender", True)
         return cls(Kind.FEEDBACK, Kind.MASTER, **kwargs)
 
@@ -194,87 +139,10 @@ class UdpLink:
 
     @property
     def peer(self) -> tuple[str, int] | None:
-        """Where the next packet goes."""
+        """Where the next data packet goes: the session's peer (the master end: the slave's address)."""
+        if self.session is not None:
+            return self.session.peer
         return self._peer
-
-    @property
-    def counters(self) -> LinkCounters:
-        return self._counters
-
-    @property
-    def last_header(self) -> PacketHeader:
-        """Transport fields of the message the last successful poll returned."""
-        return self._latest_header
-
-    @property
-    def rtt(self) -> float:
-        """Newest round-trip estimate (s) from an accepted packet's echo; NaN before the first."""
-        return self._rtt
-
-    def reset_peer(self) -> None:
-        """Forget the peer's sequence and echo (a new session, e.g. after the peer restarted)."""
-        self._last_seq: int | None = None
-        self._peer_t_send = 0.0
-        self._peer_t_received: float | None = None
-
-    def encode(self, msg: Any) -> memoryview:
-        """Stamp and encode ``msg`` as the next packet (consumes a sequence number); see ``send``.
-
-        The view stays valid until the next encode. Raises ValueError naming the field for a
-        message the peer would reject; then no sequence number is used.
-        """
-        now = self.clock()
-        if self._peer_t_received is None:
-            t_echo, t_hold = 0.0, NO_ECHO
-        else:
-            t_echo, t_hold = self._peer_t_send, max(0.0, now - self._peer_t_received)
-        data = self._tx_codec.encode(msg, self._seq, now, t_echo, t_hold)
-        self._seq = (self._seq + 1) % SEQUENCE_MODULUS
-        return data
-
-    def send_bytes(self, data: bytes | bytearray | memoryview) -> bool:
-        """Hand one datagram to the socket, addressed to the current peer; never raises."""
-        if self._peer is None:
-            self._counters.send_skipped += 1
-            return False
-        try:
-            self._sock.sendto(data, self._peer)
-        except OSError:
-            self._counters.send_errors += 1
-            return False
-        self._counters.sent += 1
-        return True
-
-    def send(self, msg: Any) -> bool:
-        """Encode ``msg`` and send it; False (counted) when no peer is known or the socket refused."""
-        return self.send_bytes(self.encode(msg))
-
-    def poll(self) -> Any | None:
-        """Drain up to ``max_drain`` datagrams; return the newest valid message or None."""
-        now = self.clock()
-        got = False
-        counters = self._counters
-        for _ in range(self.max_drain):
-            try:
-                n, address = self._sock.recvfrom_into(self._rx)
-            except (BlockingIOError, InterruptedError):
-                break
-            except ConnectionError:
-                counters.receive_errors += 1
-                continue
-            except OSError:
-                counters.receive_errors += 1
-                break
-            counters.received += 1
-            reason = self._check(n, now)
-            if reason is not None:
-                counters.rejected[reason] += 1
-                continue
-            self._accept(now, address)
-            if got:
-                counters.superseded += 1
-            got = True
-        return self._latest if got else None
 
     def close(self) -> None:
         """Close the socket (idempotent)."""
@@ -286,46 +154,46 @@ class UdpLink:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _check(self, n: int, now: float) -> RejectReason | None:
-        """Decode into the scratch message, then test sequence order and age; the first failed reason."""
-        header = self._scratch_header
+    # ------------------------------------------------------------------ the transport
+    def _receive(self) -> tuple[memoryview, object] | None:
+        while True:
+            try:
+                n, address = self._sock.recvfrom_into(self._rx)
+            except (BlockingIOError, InterruptedError):
+                return None
+            except ConnectionError:  # an ICMP error for an earlier send (the peer is not there)
+                self._counters.receive_errors += 1
+                continue
+            except OSError:
+                self._counters.receive_errors += 1
+                return None
+            return self._rx_view[:n], address
+
+    def _transmit(self, data: bytes | bytearray | memoryview, peer: object) -> bool:
         try:
-            self._rx_codec.decode(self._rx_view[:n], header, self._scratch)
-        except PacketError as error:
-            return error.reason
-        if self._last_seq is not None:
-            delta = sequence_delta(header.seq, self._last_seq)
-            if delta == 0:
-                return RejectReason.DUPLICATE
-            if delta < 0:
-                return RejectReason.OLD
-        age = self._age(header, now)
-        if age > self.max_age:
-            return RejectReason.STALE
-        if age < -self.max_age:
-            return RejectReason.FUTURE
-        return None
+            if self._peer is not None or self._pinned_to == peer:
+                self._sock.send(data)
+            else:
+                self._sock.sendto(data, peer)
+        except OSError:
+            return False
+        return True
 
-    def _age(self, header: PacketHeader, now: float) -> float:
-        """Estimated age of the packet (s); 0 when it cannot be estimated."""
-        if self.age_check is AgeCheck.SAME_HOST:
-            return now - header.t_send
-        if self.age_check is AgeCheck.ECHO and header.has_echo:
-            return 0.5 * (now - header.t_echo - header.t_hold)
-        return 0.0
+    def _default_peer(self) -> object:
+        return self._peer
 
-    def _accept(self, now: float, address: tuple[str, int]) -> None:
-        header = self._scratch_header
-        counters = self._counters
-        counters.accepted += 1
-        if self._last_seq is not None:
-            counters.lost += sequence_delta(header.seq, self._last_seq) - 1
-        self._last_seq = header.seq
-        self._peer_t_send = header.t_send
-        self._peer_t_received = now
-        if header.has_echo:
-            self._rtt = now - header.t_echo - header.t_hold
-        if self.reply_to_sender:
-            self._peer = address
-        self._latest, self._scratch = self._scratch, self._latest
-        self._latest_header, self._scratch_header = self._scratch_header, self._latest_header
+    def _pin(self, peer: object) -> None:
+        try:
+            self._sock.connect(peer)
+            self._pinned_to = peer
+        except OSError:
+            self._counters.receive_errors += 1
+
+    def _unpin(self) -> None:
+        if self._pinned_to is None:
+            return
+        try:
+            _disconnect(self._sock)
+            self._pinned_to = None
+        except OSError:
+            self._counters.receive_errors += 1

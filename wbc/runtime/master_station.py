@@ -26,10 +26,12 @@ from multiprocessing.connection import Connection
 import numpy as np
 
 from retarget.passivity import PassivityController
-from robots.interfaces import MasterDevice, MasterSample
+from robots.interfaces import BUTTON_CLUTCH, MasterDevice, MasterSample
 from sim.network import ImpairedLink, NetworkConfig
 from sim.touch_sim import SimulatedTouch, Waypoint
+from wbc.link.packets import SlaveFeedback
 from wbc.link.udp import UdpLink
+from wbc.runtime.force_control import ForceRequest
 
 #: The master stops rendering a force that has not been refreshed for this long (s).
 FORCE_TIMEOUT_S = 0.02
@@ -38,7 +40,14 @@ START_TIMEOUT_S = 60.0
 
 
 class MasterStation:
-    """The master's side of one cycle: send the newest stylus sample, render the newest force."""
+    """The master's side of one cycle: send the newest stylus sample, render the newest force.
+
+    When the link opens a new session after its first (the slave restarted, or the link was lost for
+    longer than the re-handshake time), the clutch is withheld from the samples sent until the operator
+    has let go of it: motion resumes only on a fresh press, never on a clutch held through the outage.
+    The operator's force requests (:attr:`force_request`) go out as CONTROL messages until the slave's
+    feedback shows them. ``feedback`` is a copy of the newest feedback, ``feedback_time`` when it came.
+    """
 
     def __init__(
         self,
@@ -60,6 +69,14 @@ class MasterStation:
         self.sample: MasterSample | None = None
         self.send_errors = 0
         self._force_time = -math.inf
+        self.feedback = SlaveFeedback()
+        self.feedback_time = -math.inf
+        self.feedback_count = 0
+        self.force_request = ForceRequest()
+        self.clutch_withheld = 0
+        self._sessions = 0
+        self._await_release = False
+        self._released = MasterSample()
 
     def tick(self, now: float) -> None:
         if self.advance is not None:
@@ -67,18 +84,40 @@ class MasterStation:
         self.sample = self.device.read()
         if self.sample is not None:
             try:
-                self.link.send(self.sample)
+                self.link.send(self._outgoing(self.sample))
             except ValueError:
                 self.send_errors += 1
         feedback = self.link.poll()
         if feedback is not None:
             self.command[:] = feedback.force
             self._force_time = now
+            self.feedback.copy_from(feedback)
+            self.feedback_time = now
+            self.feedback_count += 1
+        control = self.force_request.due(self.feedback if self.feedback_count else None, now)
+        if control is not None:
+            self.link.send(control)
         elif now - self._force_time > FORCE_TIMEOUT_S:
             self.command[:] = 0.0
         velocity = self.sample.velocity if self.sample is not None else self._at_rest
         self.rendered[:] = self.passivity.update(self.command, velocity)
         self.device.write_force(self.rendered)
+
+    def _outgoing(self, sample: MasterSample) -> MasterSample:
+        """``sample``, or a copy with the clutch released while a new session waits for a fresh press."""
+        sessions = self.link.counters.sessions
+        if sessions != self._sessions:
+            self._await_release = self._sessions > 0
+            self._sessions = sessions
+        if not self._await_release:
+            return sample
+        if not sample.clutch:
+            self._await_release = False
+            return sample
+        self.clutch_withheld += 1
+        self._released.copy_from(sample)
+        self._released.buttons = sample.buttons & ~BUTTON_CLUTCH
+        return self._released
 
 
 @dataclass(frozen=True)

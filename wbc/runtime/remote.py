@@ -1,9 +1,17 @@
 """The two halves of a session in separate processes (or on separate machines, as in the study).
 
 ``teleop master`` runs :func:`run_master` (a Touch or the simulated Touch, sending to the slave);
-``teleop slave`` runs :func:`run_slave` (the controller and the MuJoCo or HEBI arm). Each is paced at
-the control rate and stops cleanly on SIGINT/SIGTERM; the slave then writes ``metrics.json`` with the
-packet counters into its output folder.
+``teleop slave`` runs :func:`run_slave` (the controller and the MuJoCo or HEBI arm). The link is UDP
+(``wbc.link.udp``) or Zenoh (``wbc.link.zenoh_link``), with the same sessions either way. Each loop
+is paced at the control rate and stops cleanly on SIGINT/SIGTERM; the slave then writes
+``metrics.json`` with the packet counters into its output folder.
+
+- The master says so in one line and fails (:class:`SessionError`) when no slave has answered, or the
+  slave has stopped answering, for ``feedback_timeout`` seconds; the operator's keys (when stdin is a
+  terminal) change the slave's force scale and feedback on/off (wbc.runtime.operator_keys).
+- The slave, on the real arm, parks it before releasing the modules (wbc.runtime.park) whatever ends
+  the loop: the duration, a signal, an exception (then a SessionError naming it). While the master
+  is lost the controller's HOLD keeps the arm braked and commanded.
 """
 
 from __future__ import annotations
@@ -11,9 +19,11 @@ from __future__ import annotations
 import json
 import math
 import signal
+import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -24,10 +34,54 @@ from sim.scenario import Scenario
 from sim.touch_sim import SimulatedTouch
 from sim.world import MujocoWorld, Table
 from wbc.control.controller import TeleopController
-from wbc.link.udp import AgeCheck, UdpLink
+from wbc.link.endpoint import AgeCheck, LinkEndpoint
+from wbc.link.packets import Status
+from wbc.link.udp import UdpLink
+from wbc.runtime.errors import SessionError
+from wbc.runtime.histogram import LogHistogram
 from wbc.runtime.master_station import MasterStation
+from wbc.runtime.operator_keys import HELP, apply_key, terminal_keys
 from wbc.runtime.pacing import RateKeeper
+from wbc.runtime.park import park
 from wbc.runtime.session import SlaveStation, controller_settings, table_obstacle
+
+#: Default seconds without feedback after which a master gives up.
+FEEDBACK_TIMEOUT_S = 5.0
+#: The master reads the operator's keys every this many cycles.
+KEY_EVERY = 20
+
+
+@dataclass(frozen=True)
+class LinkOptions:
+    """Which transport and where: ``kind`` "udp" (``address``: the slave's HOST:PORT, bound by the slave,
+    sent to by the master) or "zenoh" (``listen``/``connect`` endpoints); ``remote`` judges ages from
+    round trips (the peer's clock is another machine's)."""
+
+    kind: str = "udp"
+    address: tuple[str, int] | None = None
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    remote: bool = False
+    extra: dict = field(default_factory=dict)
+
+
+def open_link(options: LinkOptions, master: bool, key: bytes | None) -> LinkEndpoint:
+    """The link end the options describe."""
+    age = AgeCheck.ECHO if options.remote else AgeCheck.SAME_HOST
+    if options.kind == "udp":
+        if options.address is None:
+            raise ValueError("a UDP link needs the slave's HOST:PORT")
+        if master:
+            return UdpLink.master_end(options.address, key=key, age_check=age, **options.extra)
+        host, port = options.address
+        return UdpLink.slave_end(host=host, port=port, key=key, age_check=age, **options.extra)
+    if options.kind == "zenoh":
+        from wbc.link.zenoh_link import ZenohLink
+
+        return ZenohLink(
+            master, listen=options.listen, connect=options.connect, key=key, age_check=age, **options.extra
+        )
+    raise ValueError(f"unknown link {options.kind!r}; use 'udp' or 'zenoh'")
 
 
 class _Stop:
@@ -51,62 +105,143 @@ def _stop_on_signals() -> Iterator[_Stop]:
             signal.signal(sig, handler)
 
 
-def _run_paced(tick, dt: float, duration: float | None, stop: _Stop) -> int:
-    """Call ``tick(now)`` every ``dt`` until ``duration`` has elapsed or a stop is requested; returns
-    the number of deadline misses."""
+def _run_paced(tick: Callable[[float], bool | None], dt: float, duration: float | None, stop: _Stop) -> int:
+    """Call ``tick(now)`` every ``dt`` until ``duration`` has elapsed, a stop is requested or ``tick``
+    returns True; returns the number of deadline misses."""
     pacer = RateKeeper(dt)
     end = math.inf if duration is None else time.monotonic() + duration
     while not stop.requested and (now := time.monotonic()) < end:
-        tick(now)
+        if tick(now):
+            break
         pacer.wait()
     return pacer.misses
 
 
+def _say(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
 def run_master(
     scenario: Scenario,
-    peer: tuple[str, int],
+    peer: tuple[str, int] | None,
     device: str = "sim",
     key: bytes | None = None,
     library: str | None = None,
     duration: float | None = None,
     remote: bool = False,
+    link: LinkOptions | None = None,
+    feedback_timeout: float = FEEDBACK_TIMEOUT_S,
 ) -> dict:
-    """Stream the master to ``peer`` until the duration ends or a signal arrives; returns counters."""
-    settings = controller_settings(scenario)
-    age = AgeCheck.ECHO if remote else AgeCheck.SAME_HOST
-    link = UdpLink.master_end(peer, key=key, age_check=age)
-    touch: MasterDevice
-    if device == "sim":
-        touch = SimulatedTouch(scenario.master.waypoints)
-        advance = touch.step
-        duration = scenario.duration if duration is None else duration
-    elif device == "touch":
-        from robots.devices.openhaptics import TouchDevice
+    """Stream the master to the slave until the duration ends or a signal arrives; returns counters.
 
-        touch = TouchDevice(library_path=library)
-        advance = None
-    else:
-        raise ValueError(f"unknown master device {device!r}; use 'touch' or 'sim'")
-    station = MasterStation(touch, link, settings.dt, settings.passivity, advance=advance)
-    with _stop_on_signals() as stop:
+    Raises SessionError when the slave has not answered for ``feedback_timeout`` seconds."""
+    settings = controller_settings(scenario)
+    options = link if link is not None else LinkOptions("udp", peer, remote=remote)
+    end = open_link(options, True, key)
+    touch: MasterDevice
+    try:
+        if device == "sim":
+            touch = SimulatedTouch(scenario.master.waypoints)
+            advance = touch.step
+            duration = scenario.duration if duration is None else duration
+        elif device == "touch":
+            from robots.devices.openhaptics import TouchDevice
+
+            touch = TouchDevice(library_path=library)
+            advance = None
+        else:
+            raise ValueError(f"unknown master device {device!r}; use 'touch' or 'sim'")
+    except BaseException:
+        end.close()
+        raise
+    station = MasterStation(touch, end, settings.dt, settings.passivity, advance=advance)
+    target = _describe(options)
+    failure: str | None = None
+    start = time.monotonic()
+    cycle = [0]
+
+    with _stop_on_signals() as stop, terminal_keys() as keys:
+        if keys is not None:
+            _say(f"teleop: {HELP}")
+
+        def tick(now: float) -> bool:
+            nonlocal failure
+            station.tick(now)
+            cycle[0] += 1
+            if keys is not None and cycle[0] % KEY_EVERY == 0:
+                _operator_keys(station, keys.read(), now)
+            heard = station.feedback_time if station.feedback_count else start
+            if now - heard > feedback_timeout:
+                if station.feedback_count:
+                    failure = (
+                        f"the slave at {target} stopped answering: no feedback for {feedback_timeout:.1f} s"
+                    )
+                else:
+                    failure = (
+                        f"no answer from a slave at {target} for {feedback_timeout:.1f} s "
+                        "(is `teleop slave` running there, with the same key and link?)"
+                    )
+                return True
+            return False
+
         try:
-            misses = _run_paced(station.tick, settings.dt, duration, stop)
+            misses = _run_paced(tick, settings.dt, duration, stop)
         finally:
             touch.close()
-            link.close()
-    return {"deadline_misses": misses, "link": link.counters.as_dict()}
+            end.close()
+    if failure is not None:
+        raise SessionError(failure)
+    return {
+        "deadline_misses": misses,
+        "clutch_withheld": station.clutch_withheld,
+        "force_requests_acknowledged": station.force_request.acknowledged,
+        "force_requests_given_up": station.force_request.given_up,
+        "link": end.counters.as_dict(),
+    }
+
+
+def _operator_keys(station: MasterStation, typed: str, now: float) -> None:
+    """Turn the keys typed into force requests, from the slave's newest reported state."""
+    for key in typed:
+        if not station.feedback_count:
+            _say("teleop: no slave has answered yet; force keys wait for it")
+            return
+        feedback = station.feedback
+        pending = station.force_request
+        scale = float(pending.message.force_scale[0]) if pending.pending else float(feedback.force_scale[0])
+        on = (
+            pending.message.force_feedback
+            if pending.pending
+            else bool(feedback.status & Status.FORCE_FEEDBACK)
+        )
+        wanted = apply_key(key, scale, on)
+        if wanted is None:
+            continue
+        station.force_request.request(*wanted, now)
+        state = "on" if wanted[1] else "off"
+        _say(f"teleop: asking the slave for force feedback {state}, scale {wanted[0]:.3f}")
+
+
+def _describe(options: LinkOptions) -> str:
+    if options.kind == "udp" and options.address is not None:
+        return f"{options.address[0]}:{options.address[1]}"
+    return "zenoh " + " ".join((*options.connect, *options.listen))
 
 
 def run_slave(
     scenario: Scenario,
-    listen: tuple[str, int],
+    listen: tuple[str, int] | None,
     backend: str = "mujoco",
     key: bytes | None = None,
     out_dir: Path | None = None,
     duration: float | None = None,
     remote: bool = False,
+    link: LinkOptions | None = None,
 ) -> dict:
-    """Serve the master on ``listen`` until the duration ends or a signal arrives; writes metrics.json."""
+    """Serve the master until the duration ends or a signal arrives; writes metrics.json.
+
+    On the real arm (``backend`` "hebi") the arm is parked before its modules are released, however
+    the loop ends; an exception in the loop is then raised as a SessionError naming it."""
     robot = load_robot()
     settings = controller_settings(scenario)
     table = Table()
@@ -123,39 +258,71 @@ def run_slave(
         raise ValueError(f"unknown backend {backend!r}; use 'mujoco' or 'hebi'")
     obstacles = (*scenario.obstacles, table_obstacle(table))
     controller = TeleopController(robot, settings, obstacles, position_command=position_command)
-    age = AgeCheck.ECHO if remote else AgeCheck.SAME_HOST
-    link = UdpLink.slave_end(host=listen[0], port=listen[1], key=key, age_check=age)
-    station = SlaveStation(controller, arm, link, advance=advance)
+    options = link if link is not None else LinkOptions("udp", listen, remote=remote)
+    try:
+        end = open_link(options, False, key)
+    except BaseException:
+        arm.close()
+        raise
+    station = SlaveStation(controller, arm, end, advance=advance)
     cycle_us: list[float] = []
+    receive = LogHistogram()
+    travel = [0.0]
+    last_tool = np.array(controller.output.tool_position)
 
     def tick(now: float) -> None:
         station.tick(now)
         cycle_us.append(float(controller.output.compute_us[0]))
+        receive.add(float(station.link_us[0]))
+        tool = controller.output.tool_position
+        travel[0] += math.dist(tool, last_tool)
+        last_tool[:] = tool
 
     station.start()
+    last_tool[:] = controller.output.tool_position
     start = time.monotonic()
+    fault: BaseException | None = None
+    misses = 0
     with _stop_on_signals() as stop:
         try:
             misses = _run_paced(tick, settings.dt, duration, stop)
+        except Exception as error:  # noqa: BLE001 — parked, then reported as one line
+            fault = error
         finally:
+            if advance is None:  # a real arm: never released while it may move
+                why = "signal" if stop.requested else "duration over" if fault is None else "fault"
+                park(controller, arm, f"slave stopping ({why})")
             arm.close()
-            link.close()
+            end.close()
+    if fault is not None:
+        raise SessionError(f"the slave's control loop failed: {type(fault).__name__}: {fault}") from fault
     cycles = np.array(cycle_us) if cycle_us else np.zeros(1)
-    counters = link.counters
+    counters = end.counters
+    force = controller.force
     metrics = {
         "backend": backend,
+        "link": options.kind,
         "duration_s": time.monotonic() - start,
         "cycles": len(cycle_us),
         "cycle_median_us": float(np.median(cycles)),
         "cycle_p99_us": float(np.percentile(cycles, 99)),
+        "link_median_us": receive.quantile(0.5),
+        "link_p99_us": receive.quantile(0.99),
+        "link_max_us": receive.max if receive.count else math.nan,
         "deadline_misses": misses,
         "packets_received": counters.received,
         "packets_accepted": counters.accepted,
         "packets_rejected": counters.rejected_total,
         "packets_lost": counters.lost,
+        "handshake_packets": counters.handshake_packets,
+        "sessions": counters.sessions,
         "rejected_by_reason": {reason.value: n for reason, n in counters.rejected.items() if n},
         "watchdog_trips": controller.counters.watchdog_trips,
         "engagements": controller.retargeter.counters.engagements,
+        "tool_travel_mm": 1e3 * travel[0],
+        "force_scale": force.force_scale_goal,
+        "force_feedback": force.enabled,
+        "force_controls": counters.controls,
     }
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)

@@ -42,6 +42,7 @@ from wbc.record.log import write_log
 from wbc.record.metrics import compute_metrics
 from wbc.record.plots import plot_run
 from wbc.record.recorder import Recorder
+from wbc.runtime.force_control import apply_force_control
 from wbc.runtime.master_station import MasterJob, MasterProcess, MasterRecord, MasterStation
 from wbc.runtime.pacing import RateKeeper
 from wbc.runtime.steal import steal_seconds, steal_since
@@ -77,6 +78,8 @@ class SlaveStation:
         self.advance = advance
         self.feedback = SlaveFeedback()
         self.send_errors = 0
+        #: Time the link's receive took this cycle (µs): the flood-bounded slice of the loop.
+        self.link_us = np.zeros(1)
         self.start()
 
     def start(self) -> None:
@@ -87,7 +90,12 @@ class SlaveStation:
         self.controller.reset(self.state)
 
     def tick(self, now: float) -> None:
+        received = time.perf_counter_ns()
         sample = self.link.poll()
+        control = self.link.take_control()
+        self.link_us[0] = (time.perf_counter_ns() - received) * 1e-3
+        if control is not None:
+            apply_force_control(self.controller.force, control)
         self.state = self.backend.read()
         out = self.controller.step(sample, self.state, now)
         self.backend.write(out.command)
@@ -96,6 +104,7 @@ class SlaveStation:
         if all_finite(self.state.q):
             fb.q[:] = self.state.q
         fb.ee_position[:] = out.tool_position
+        fb.force_scale[0] = self.controller.force.force_scale_goal
         fb.status = (
             (_ENGAGED if out.engaged else 0)
             | (_WATCHDOG_TRIPPED if self.controller.mode is Mode.HOLD else 0)
@@ -168,6 +177,9 @@ def _bind_signals(
     recorder.bind("cycle_us", out.compute_us)
     recorder.bind("stage_us", out.stage_us)
     recorder.bind("master_command", out.master_force)  # what the slave commands the Touch to render
+    recorder.bind("link_us", slave.link_us)
+    recorder.bind_scalar("force_scale", lambda: slave.controller.force.force_scale)
+    recorder.bind_scalar("force_gate", lambda: slave.controller.force.gain)
     if master is not None:  # else the master process records its own (MasterRecord.at)
         recorder.bind("master_force", master.rendered)
         recorder.bind_scalar("po_energy", lambda: master.passivity.energy)
@@ -292,6 +304,7 @@ def run_sim(
     metrics.update(
         deadline_misses=pacer.misses if pacer is not None else 0,
         **(loop_statistics(signals["loop_us"][:, 0], dt) if "loop_us" in signals else {}),
+        **link_statistics(signals["link_us"][:, 0]),
         master_late_cycles=master_late,
         paced=not fast,
         wall_time_s=wall if not fast else None,
@@ -341,6 +354,17 @@ def loop_statistics(work: np.ndarray, period: float) -> dict[str, float | int]:
         "loop_p99_us": float(np.percentile(work, 99)),
         "loop_max_us": float(work.max()),
         "loop_stalls": int(np.count_nonzero(work > 2e6 * period)),
+    }
+
+
+def link_statistics(receive_us: np.ndarray) -> dict[str, float]:
+    """The slave loop's receive slice (the link's poll, µs): median, p99 and max."""
+    if not len(receive_us):
+        return {}
+    return {
+        "link_median_us": float(np.median(receive_us)),
+        "link_p99_us": float(np.percentile(receive_us, 99)),
+        "link_max_us": float(receive_us.max()),
     }
 
 

@@ -1,0 +1,5 @@
+"""Errors a run reports to its user in one line (``teleop`` prints them as ``teleop: error: …``)."""
+
+
+class SessionError(RuntimeError):
+    """A remote half ended for a reason the user must hear: the peer lost, the loop failed."""
