@@ -17,13 +17,22 @@ import time
 import zlib
 
 import pytest
+from _link import handshake
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robots.interfaces import MasterSample
 from sim.network import ImpairedLink, NetworkConfig
 from wbc.control.watchdog import Watchdog
-from wbc.link.packets import MAGIC, PROTOCOL_VERSION, Kind, PacketCodec, RejectReason, SlaveFeedback, Status
+from wbc.link.packets import (
+    MAGIC,
+    PROTOCOL_VERSION,
+    Kind,
+    RejectReason,
+    SlaveFeedback,
+    Status,
+    packet_size,
+)
 from wbc.link.udp import AgeCheck, LinkProtocol, UdpLink, sequence_delta
 
 KEY = b"0123456789abcdef-shared-key"
@@ -84,15 +93,18 @@ def reseal(data: bytearray, key: bytes | None) -> bytearray:
 
 
 def expected_reason(data: bytes, size: int, key: bytes | None) -> RejectReason:
-    """Why a datagram that is not a valid MASTER packet of ``size`` bytes must be rejected."""
-    if len(data) < 32:
+    """Why a datagram that is not a valid MASTER packet of ``size`` bytes must be rejected by a slave,
+    which judges a datagram whose kind byte names HELLO or CONTROL by that kind's size instead."""
+    if len(data) < 40:
         return RejectReason.SIZE
+    if data[3] in (Kind.HELLO, Kind.CONTROL):
+        size = packet_size(Kind(data[3]), key is not None)
     magic, version, kind = struct.unpack_from("<HBB", data)
     if magic != MAGIC:
         return RejectReason.MAGIC
     if version != PROTOCOL_VERSION:
         return RejectReason.VERSION
-    if kind != Kind.MASTER:
+    if kind not in (Kind.MASTER, Kind.HELLO, Kind.CONTROL):
         return RejectReason.KIND
     if len(data) != size:
         tag_mismatch = len(data) == (size - 16 if key else size + 16)
@@ -116,8 +128,8 @@ events = st.lists(
         st.tuples(st.just("replay"), st.integers(0, 1000)),
         st.tuples(st.just("random"), st.binary(max_size=260)),
         st.tuples(st.just("truncate"), st.integers(0, 240)),
-        st.tuples(st.just("flip"), st.integers(0, 8 * 224 - 1)),
-        st.tuples(st.just("nan"), st.integers(1, 24)),
+        st.tuples(st.just("flip"), st.integers(0, 8 * 232 - 1)),
+        st.tuples(st.just("nan"), st.integers(2, 25)),
     ),
     min_size=1,
     max_size=25,
@@ -155,7 +167,9 @@ def corrupted(good: bytearray, kind: str, arg: int, key: bytes | None) -> tuple[
     if kind == "flip":
         byte = (arg % (8 * size)) // 8
         good[byte] ^= 1 << (arg % 8)
-        owner = {0: RejectReason.MAGIC, 1: RejectReason.MAGIC, 2: RejectReason.VERSION, 3: RejectReason.KIND}
+        if byte == 3:  # another kind: judged as that kind (or refused as a kind the slave never takes)
+            return bytes(good), expected_reason(bytes(good), size, key)
+        owner = {0: RejectReason.MAGIC, 1: RejectReason.MAGIC, 2: RejectReason.VERSION}
         tag_start = size - 16 if key else size
         return bytes(good), owner.get(byte, RejectReason.AUTH if byte >= tag_start else RejectReason.CHECKSUM)
     struct.pack_into("<d", good, 8 * arg, math.nan)  # a timestamp or payload float, re-sealed
@@ -169,14 +183,16 @@ def test_receive_loop_accounts_for_every_datagram(script, keyed):
     poll never raises, returns exactly the packets a model of the receiver accepts, and counts every
     rejection under the model's reason; sequence numbers wrap mid-run."""
     key = KEY if keyed else None
-    codec = PacketCodec(Kind.MASTER, key)
     model, expected = ReceiverModel(), dict.fromkeys(RejectReason, 0)
     history: list[tuple[bytes, int, float]] = []
     top = BASE
-    link = UdpLink.slave_end(key=key, clock=FakeClock(NOW), max_age=MAX_AGE)
-    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    clock = FakeClock(NOW)
+    link = UdpLink.slave_end(key=key, clock=clock, max_age=MAX_AGE)
+    master = UdpLink.master_end(link.address, key=key, clock=clock)
     try:
-        raw.bind(("127.0.0.1", 0))
+        handshake(master, link)
+        codec = master.session.codecs[Kind.MASTER]  # the session's: its id, and its key when keyed
+        base = link.counters.received
         for i, (kind, arg) in enumerate(script):
             if kind == "replay" and not history:
                 kind, arg = "valid", 1
@@ -192,11 +208,11 @@ def test_receive_loop_accounts_for_every_datagram(script, keyed):
             elif kind == "random":
                 data, reason = arg, expected_reason(arg, codec.size, key)
             else:
-                data, reason = corrupted(bytearray(codec.encode(sample(i), 0, NOW)), kind, arg, key)
+                data, reason = corrupted(bytearray(codec.encode(sample(i), 0, NOW)), kind, arg, codec.key)
             if reason is not None:
                 expected[reason] += 1
-            raw.sendto(data, link.address)
-            got = poll_until(link, i + 1)
+            master.send_bytes(data)  # from the session's own address: every check is reached
+            got = poll_until(link, base + i + 1)
             assert link.counters.rejected == expected, (i, kind)
             assert len(got) == (1 if reason is None else 0)
             if reason is None:
@@ -205,26 +221,28 @@ def test_receive_loop_accounts_for_every_datagram(script, keyed):
                 assert got[0].position.tobytes() == want.position.tobytes()
                 assert got[0].rotation.tobytes() == want.rotation.tobytes()
         counters = link.counters
-        assert counters.received == len(script) == counters.accepted + counters.rejected_total
+        assert counters.received - base == len(script)
+        assert counters.received == counters.accepted + counters.handshake_packets + counters.rejected_total
         assert (counters.accepted, counters.lost, counters.superseded) == (model.accepted, model.lost, 0)
     finally:
         link.close()
-        raw.close()
+        master.close()
 
 
-def test_poll_returns_only_the_newest_valid_message_of_a_burst(raw):
+def test_poll_returns_only_the_newest_valid_message_of_a_burst():
     clock = FakeClock()
     slave = UdpLink.slave_end(clock=clock)
     master = UdpLink.master_end(slave.address, clock=clock)
     with slave, master:
+        handshake(master, slave)
         for i in range(5):
             master.send(sample(i))
-        old = bytes(PacketCodec(Kind.MASTER).encode(sample(99), 1, clock.t))  # seq 1 < 4: old
-        raw.sendto(old, slave.address)
-        raw.sendto(b"\x00" * 7, slave.address)
+        old = bytes(master.session.codecs[Kind.MASTER].encode(sample(99), 1, clock.t))  # seq 1 < 4: old
+        master.send_bytes(old)
+        master.send_bytes(b"\x00" * 7)
         time.sleep(0.02)  # let all seven datagrams land before the single poll
         got = slave.poll()
-        assert slave.counters.received == 7
+        assert slave.counters.received == 1 + 7  # the HELLO, then the burst
         assert got is not None and got.position.tolist() == sample(4).position.tolist()
         assert slave.last_header.seq == 4
         c = slave.counters
@@ -259,19 +277,21 @@ def test_duplicates_and_old_packets_are_rejected_across_the_wrap():
     slave = UdpLink.slave_end(clock=clock)
     master = UdpLink.master_end(slave.address, clock=clock, initial_sequence=M - 2)
     with slave, master:
+        handshake(master, slave)
+        base = slave.counters.received
         sent = [bytes(master.encode(sample(i))) for i in range(4)]  # seq M−2, M−1, 0, 1
         for n, data in enumerate(sent, start=1):
             master.send_bytes(data)
-            assert len(poll_until(slave, n)) == 1
+            assert len(poll_until(slave, base + n)) == 1
         assert slave.last_header.seq == 1
         for n, data in enumerate([sent[1], sent[3], sent[0], sent[2]], start=5):
             master.send_bytes(data)
-            assert poll_until(slave, n) == []
+            assert poll_until(slave, base + n) == []
         rejected = slave.counters.rejected
         assert (rejected[RejectReason.OLD], rejected[RejectReason.DUPLICATE]) == (3, 1)
         master.encode(sample(9))  # seq 2 is encoded but never sent: a gap of one
         master.send(sample(10))
-        assert len(poll_until(slave, 9)) == 1
+        assert len(poll_until(slave, base + 9)) == 1
         assert (slave.last_header.seq, slave.counters.lost, slave.counters.accepted) == (3, 1, 5)
 
 
@@ -280,12 +300,14 @@ def test_same_host_age_accepts_up_to_max_age_and_rejects_beyond():
     slave = UdpLink.slave_end(clock=receiver_clock, max_age=0.0625)
     master = UdpLink.master_end(slave.address, clock=sender_clock)
     with slave, master:
+        handshake(master, slave)
+        base = slave.counters.received
         cases = [(10.0625, True), (math.nextafter(10.0625, math.inf), RejectReason.STALE), (9.9375, True)]
         cases.append((math.nextafter(9.9375, -math.inf), RejectReason.FUTURE))
         for n, (receive_time, outcome) in enumerate(cases, start=1):
             receiver_clock.t = receive_time
             master.send(sample(n))
-            got = poll_until(slave, n)
+            got = poll_until(slave, base + n)
             if outcome is True:
                 assert len(got) == 1 and got[0].t == 10.0
             else:
@@ -293,28 +315,36 @@ def test_same_host_age_accepts_up_to_max_age_and_rejects_beyond():
 
 
 def test_echo_age_works_with_unrelated_clocks():
-    """FRI-style: RTT = now − t_echo − t_hold on the receiver's own clock; age ≈ RTT/2."""
+    """FRI-style: RTT = now − t_echo − t_hold on the receiver's own clock; age ≈ RTT/2. The handshake
+    gives the first echo, so every data packet of a session has one."""
     true_time = FakeClock(0.0)
     master_clock = lambda: true_time.t + 1000.0  # noqa: E731 - an offset clock
     slave = UdpLink.slave_end(clock=true_time, age_check=AgeCheck.ECHO, max_age=0.05)
     master = UdpLink.master_end(slave.address, clock=master_clock, age_check=AgeCheck.ECHO, max_age=0.05)
     with slave, master:
-        master.send(sample(0))  # no echo yet: age cannot be judged, accepted
+        master.poll()  # HELLO at 1000.000 (master clock)
+        true_time.t = 0.004
+        poll_until(slave, 1)  # WELCOME at 0.004, echoing 1000.000 after a hold of 0
+        true_time.t = 0.008
+        poll_until(master, 1)
+        assert master.rtt == pytest.approx(0.008, abs=1e-9) and master.session is not None
         true_time.t = 0.010
-        assert len(poll_until(slave, 1)) == 1 and math.isnan(slave.rtt)
-        true_time.t = 0.012
-        slave.send(SlaveFeedback())  # echoes 1000.000, held 2 ms
+        master.send(sample(0))  # echoes the WELCOME's 0.004, held 2 ms
         true_time.t = 0.020
-        assert len(poll_until(master, 1)) == 1
+        assert len(poll_until(slave, 2)) == 1 and slave.rtt == pytest.approx(0.014, abs=1e-9)
+        true_time.t = 0.022
+        slave.send(SlaveFeedback())  # echoes 1000.010, held 2 ms
+        true_time.t = 0.030
+        assert len(poll_until(master, 2)) == 1
         assert master.rtt == pytest.approx(0.018, abs=1e-9)  # 10 ms out + 8 ms back
-        true_time.t = 0.025
-        master.send(sample(1))  # echoes 0.012, held 5 ms
-        true_time.t = 0.100
-        assert len(poll_until(slave, 2)) == 1
-        assert slave.rtt == pytest.approx(0.083, abs=1e-9)  # age ≈ 41.5 ms ≤ 50 ms
-        master.send(sample(2))  # echoes 0.012, held 75 ms
-        true_time.t = 0.300  # RTT 0.213 s, age ≈ 0.106 s > 0.05 s
-        assert poll_until(slave, 3) == []
+        true_time.t = 0.035
+        master.send(sample(1))  # echoes 0.022, held 5 ms
+        true_time.t = 0.090  # 55 ms in flight, 45 ms more than the session's first packet: within 50
+        assert len(poll_until(slave, 3)) == 1
+        assert slave.rtt == pytest.approx(0.063, abs=1e-9)  # age ≈ 31.5 ms ≤ 50 ms
+        master.send(sample(2))  # echoes 0.022, held 68 ms
+        true_time.t = 0.300  # RTT 0.210 s, age ≈ 0.105 s > 0.05 s
+        assert poll_until(slave, 4) == []
         assert slave.counters.rejected[RejectReason.STALE] == 1
 
 
@@ -323,34 +353,42 @@ def test_echo_age_works_with_unrelated_clocks():
     [(KEY, KEY, True), (OTHER_KEY, KEY, False), (None, KEY, False), (KEY, None, False)],
 )
 def test_hmac_keys_must_match(master_key, slave_key, accepted):
+    """Mismatched keys: the HELLO itself is refused (auth) and no session opens."""
     slave = UdpLink.slave_end(key=slave_key)
     master = UdpLink.master_end(slave.address, key=master_key)
     with slave, master:
-        master.send(sample(1))
-        got = poll_until(slave, 1)
-        assert len(got) == (1 if accepted else 0)
+        master.poll()  # HELLO
+        poll_until(slave, 1)
         assert slave.counters.rejected[RejectReason.AUTH] == (0 if accepted else 1)
-        if accepted:  # and back: the reply is authenticated too
-            slave.send(SlaveFeedback(status=5))
-            assert poll_until(master, 1)[0].status == 5
+        assert slave.counters.handshake_packets == (1 if accepted else 0)
+        if not accepted:
+            assert master.send(sample(1)) is False and master.counters.send_skipped == 1
+            return
+        poll_until(master, 1)
+        master.send(sample(1))
+        assert len(poll_until(slave, 2)) == 1
+        slave.send(SlaveFeedback(status=5))  # and back: the reply is authenticated too
+        assert poll_until(master, 2)[0].status == 5
 
 
 # ---------------------------------------------------------------- addressing, sending, lifecycle
 
 
-def test_slave_replies_to_the_newest_valid_sender_and_binds_loopback_by_default():
+def test_slave_replies_to_its_sessions_master_and_binds_loopback_by_default():
     slave = UdpLink.slave_end()
     master = UdpLink.master_end(slave.address)
     with slave, master:
         assert slave.address[0] == "127.0.0.1" and master.address[0] == "127.0.0.1"
         assert slave.send(SlaveFeedback()) is False and slave.counters.send_skipped == 1
+        handshake(master, slave)
+        assert slave.peer is None  # pending until the first data packet confirms the session
         master.send(sample(1))
-        poll_until(slave, 1)
+        poll_until(slave, 2)
         assert slave.peer == master.address
         feedback = SlaveFeedback(status=Status.ENGAGED | Status.FORCE_FEEDBACK)
         feedback.force[:] = [0.5, -0.25, 1.0]
         assert slave.send(feedback) is True
-        got = poll_until(master, 1)
+        got = poll_until(master, 2)
         assert got[0].force.tolist() == [0.5, -0.25, 1.0]
         assert Status(got[0].status) == Status.ENGAGED | Status.FORCE_FEEDBACK
         assert (slave.counters.sent, master.counters.sent) == (1, 1)
@@ -360,13 +398,14 @@ def test_a_message_the_peer_would_reject_raises_and_uses_no_sequence_number():
     slave = UdpLink.slave_end()
     master = UdpLink.master_end(slave.address)
     with slave, master:
+        handshake(master, slave)
         bad = sample(1)
         bad.velocity[1] = math.nan
         with pytest.raises(ValueError, match="velocity"):
             master.send(bad)
         assert master.counters.sent == 0
         master.send(sample(2))
-        poll_until(slave, 1)
+        poll_until(slave, 2)
         assert (slave.last_header.seq, slave.counters.lost) == (0, 0)
 
 
@@ -407,8 +446,11 @@ def test_both_ends_and_the_impairment_satisfy_the_link_protocol():
 
 
 def impaired_pair(config: NetworkConfig, clock) -> tuple[ImpairedLink, UdpLink]:
+    """An impaired master end and a slave end, their session open (the handshake is not impaired)."""
     slave = UdpLink.slave_end(clock=clock, max_age=1.0)
-    return ImpairedLink(UdpLink.master_end(slave.address, clock=clock), config), slave
+    master = UdpLink.master_end(slave.address, clock=clock)
+    handshake(master, slave)
+    return ImpairedLink(master, config), slave
 
 
 def run_fake_time(
@@ -425,7 +467,7 @@ def run_fake_time(
                 master.send(sample(sent))
                 sent, next_send = sent + 1, next_send + send_every
             master.pump(clock.t)
-            latencies += [clock.t - msg.t for msg in poll_until(slave, master.impairment.released)]
+            latencies += [clock.t - msg.t for msg in poll_until(slave, 1 + master.impairment.released)]
             clock.t += step
         master.close()
     return latencies, slave
@@ -439,7 +481,7 @@ def test_loss_rate_is_binomial():
         for chunk in range(0, n, 50):
             for i in range(chunk, chunk + 50):
                 master.send(sample(i))
-            poll_until(slave, master.impairment.released)
+            poll_until(slave, 1 + master.impairment.released)
         dropped = master.impairment.dropped
         assert master.impairment.offered == n == dropped + master.impairment.released
         assert slave.counters.accepted == n - dropped
@@ -461,11 +503,13 @@ def test_delay_real_clock():
     """Real monotonic time: the one-way latency over the socket is at least D and close to D."""
     delay = 15e-3
     slave = UdpLink.slave_end(max_age=1.0)
-    master = ImpairedLink(UdpLink.master_end(slave.address), NetworkConfig(delay_ms=15.0))
+    master_end = UdpLink.master_end(slave.address)
+    handshake(master_end, slave)
+    master = ImpairedLink(master_end, NetworkConfig(delay_ms=15.0))
     latencies = []
     with slave:
         start, sent = time.monotonic(), 0
-        while sent < 30 or master.pending or slave.counters.received < 30:
+        while sent < 30 or master.pending or slave.counters.received < 1 + 30:
             now = time.monotonic()
             if sent < 30 and now >= start + 1e-3 * sent:
                 master.send(sample(sent))
@@ -507,7 +551,7 @@ def test_jitter_reorders_packets_only_when_allowed(reorder):
     config = NetworkConfig(delay_ms=10.0, jitter_ms=4.0, reorder=reorder, seed=5)
     latencies, slave = run_fake_time(config, n=200, send_every=1e-3, step=2**-11)
     c = slave.counters
-    assert c.received == 200 == c.accepted + c.rejected[RejectReason.OLD]
+    assert c.received - c.handshake_packets == 200 == c.accepted + c.rejected[RejectReason.OLD]
     if reorder:
         assert c.rejected[RejectReason.OLD] > 20 and c.lost == c.rejected[RejectReason.OLD]
     else:

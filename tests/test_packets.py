@@ -22,6 +22,7 @@ from wbc.link.packets import (
     MAGIC,
     NO_ECHO,
     PROTOCOL_VERSION,
+    Hello,
     Kind,
     PacketCodec,
     PacketError,
@@ -32,7 +33,7 @@ from wbc.link.packets import (
 
 KEY = b"0123456789abcdef-shared-key"
 OTHER_KEY = b"fedcba9876543210-other-key!"
-HEADER_SIZE = 32
+HEADER_SIZE = 40
 TAG = 16
 
 finite = st.floats(allow_nan=False, allow_infinity=False)
@@ -149,22 +150,33 @@ def test_wire_layout_matches_the_documented_offsets():
         velocity=np.array([10.0, 11.0, 12.0]),
         buttons=0xDEADBEEF,
     )
-    data = bytes(PacketCodec(Kind.MASTER, KEY).encode(sample, 0x01020304, 1.5, 2.5, 0.25))
-    assert len(data) == HEADER_SIZE + 21 * 8 + 4 + 4 + TAG == 224
-    assert struct.unpack_from("<HBBIddd", data) == (MAGIC, PROTOCOL_VERSION, 1, 0x01020304, 1.5, 2.5, 0.25)
+    codec = PacketCodec(Kind.MASTER, KEY, session=0x1122334455667788)
+    data = bytes(codec.encode(sample, 0x01020304, 1.5, 2.5, 0.25))
+    assert len(data) == HEADER_SIZE + 21 * 8 + 4 + 4 + TAG == 232
+    header = struct.unpack_from("<HBBIQddd", data)
+    assert header == (MAGIC, PROTOCOL_VERSION, 1, 0x01020304, 0x1122334455667788, 1.5, 2.5, 0.25)
     floats = struct.unpack_from("<21d", data, HEADER_SIZE)
     assert floats[0:3] == (1.0, 2.0, 3.0)
     assert floats[3:12] == tuple(sample.rotation.ravel())
     assert floats[12:21] == tuple(range(4, 13))
-    assert struct.unpack_from("<I", data, 200) == (0xDEADBEEF,)
-    assert struct.unpack_from("<I", data, 204) == (zlib.crc32(data[:204]),)
-    assert data[208:] == hmac.new(KEY, data[:208], hashlib.sha256).digest()[:TAG]
+    assert struct.unpack_from("<I", data, 208) == (0xDEADBEEF,)
+    assert struct.unpack_from("<I", data, 212) == (zlib.crc32(data[:212]),)
+    assert data[216:] == hmac.new(KEY, data[:216], hashlib.sha256).digest()[:TAG]
 
     feedback = SlaveFeedback(force=np.array([1.0, 2.0, 3.0]), q=np.arange(6.0), status=5)
+    feedback.force_scale[0] = 0.25
     data = bytes(PacketCodec(Kind.FEEDBACK).encode(feedback, 9, 1.0))
-    assert len(data) == HEADER_SIZE + 12 * 8 + 4 + 4 == 136
-    assert struct.unpack_from("<HBBIddd", data) == (MAGIC, PROTOCOL_VERSION, 2, 9, 1.0, 0.0, NO_ECHO)
-    assert struct.unpack_from("<12dI", data, HEADER_SIZE) == (1.0, 2.0, 3.0, 0, 1, 2, 3, 4, 5, 0, 0, 0, 5)
+    assert len(data) == HEADER_SIZE + 13 * 8 + 4 + 4 == 152
+    assert struct.unpack_from("<HBBIQddd", data) == (MAGIC, PROTOCOL_VERSION, 2, 9, 0, 1.0, 0.0, NO_ECHO)
+    payload = struct.unpack_from("<13dI", data, HEADER_SIZE)
+    assert payload == (1.0, 2.0, 3.0, 0, 1, 2, 3, 4, 5, 0, 0, 0, 0.25, 5)
+
+    hello = Hello()
+    hello.nonce[:] = np.arange(16, dtype=np.uint8)
+    data = bytes(PacketCodec(Kind.HELLO, KEY).encode(hello, 0, 4.0))
+    assert len(data) == HEADER_SIZE + 16 + 4 + 4 + TAG == 80
+    assert data[HEADER_SIZE : HEADER_SIZE + 16] == bytes(range(16))  # raw bytes, not floats
+    assert data[-TAG:] == hmac.new(KEY, data[:-TAG], hashlib.sha256).digest()[:TAG]
 
 
 def expected_reason(data: bytes, size: int, key: bytes | None) -> RejectReason:
@@ -230,7 +242,7 @@ def test_every_single_bit_flip_is_caught_by_the_check_that_owns_the_byte(key):
 @pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
 def test_a_non_finite_float_anywhere_is_rejected_even_with_a_valid_seal(key, value):
     codec = PacketCodec(Kind.MASTER, key)
-    for offset in range(8, HEADER_SIZE + 21 * 8, 8):
+    for offset in range(16, HEADER_SIZE + 21 * 8, 8):  # the three stamps, then the payload
         data = valid_packet(key)
         struct.pack_into("<d", data, offset, value)
         assert reason_of(codec, reseal(data, key)) == RejectReason.NONFINITE, offset
@@ -269,6 +281,23 @@ def test_keys_must_match_in_both_directions():
     assert reason_of(PacketCodec(Kind.MASTER), valid_packet(KEY)) == RejectReason.AUTH  # unexpected tag
     header, _ = keyed.decode(valid_packet(KEY, seq=42))
     assert header.seq == 42
+
+
+def test_a_packet_of_another_session_is_refused_after_its_tag():
+    """Same key, same bytes but another session id: refused as ``session`` (unkeyed: the id is the only
+    proof), or as ``auth`` when keyed, because the tag covers the id."""
+    for key in (None, KEY):
+        ours = PacketCodec(Kind.MASTER, key, session=7)
+        theirs = bytes(PacketCodec(Kind.MASTER, key, session=8).encode(MasterSample(), 1, 0.0))
+        assert reason_of(ours, theirs) == RejectReason.SESSION
+        forged = bytearray(theirs)
+        struct.pack_into("<Q", forged, 8, 7)  # the right id written in, the seal redone without the key
+        crc_offset = len(forged) - 4 - (TAG if key else 0)
+        struct.pack_into("<I", forged, crc_offset, zlib.crc32(forged[:crc_offset]))
+        if key is not None:
+            assert reason_of(ours, forged) == RejectReason.AUTH
+        else:  # the documented limit of an unkeyed link: who knows the id can forge
+            assert ours.decode(forged)[0].seq == 1
 
 
 def test_a_failed_decode_leaves_the_outputs_untouched():

@@ -43,8 +43,8 @@ def _address(text: str) -> tuple[str, int]:
 def _link(args: argparse.Namespace, master: bool):
     """The key and the link options of ``teleop master``/``teleop slave`` (wbc.link.keys: fail closed)."""
     from wbc.link.keys import LinkConfigError, check_exposure, load_key, refuse_key_argument
+    from wbc.link.transports import LinkOptions
     from wbc.link.zenoh_link import endpoint_host
-    from wbc.runtime.remote import LinkOptions
 
     if args.key is not None:
         refuse_key_argument()

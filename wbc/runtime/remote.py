@@ -23,7 +23,6 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -34,9 +33,8 @@ from sim.scenario import Scenario
 from sim.touch_sim import SimulatedTouch
 from sim.world import MujocoWorld, Table
 from wbc.control.controller import TeleopController
-from wbc.link.endpoint import AgeCheck, LinkEndpoint
 from wbc.link.packets import Status
-from wbc.link.udp import UdpLink
+from wbc.link.transports import LinkOptions, open_link
 from wbc.runtime.errors import SessionError
 from wbc.runtime.histogram import LogHistogram
 from wbc.runtime.master_station import MasterStation
@@ -49,39 +47,6 @@ from wbc.runtime.session import SlaveStation, controller_settings, table_obstacl
 FEEDBACK_TIMEOUT_S = 5.0
 #: The master reads the operator's keys every this many cycles.
 KEY_EVERY = 20
-
-
-@dataclass(frozen=True)
-class LinkOptions:
-    """Which transport and where: ``kind`` "udp" (``address``: the slave's HOST:PORT, bound by the slave,
-    sent to by the master) or "zenoh" (``listen``/``connect`` endpoints); ``remote`` judges ages from
-    round trips (the peer's clock is another machine's)."""
-
-    kind: str = "udp"
-    address: tuple[str, int] | None = None
-    listen: tuple[str, ...] = ()
-    connect: tuple[str, ...] = ()
-    remote: bool = False
-    extra: dict = field(default_factory=dict)
-
-
-def open_link(options: LinkOptions, master: bool, key: bytes | None) -> LinkEndpoint:
-    """The link end the options describe."""
-    age = AgeCheck.ECHO if options.remote else AgeCheck.SAME_HOST
-    if options.kind == "udp":
-        if options.address is None:
-            raise ValueError("a UDP link needs the slave's HOST:PORT")
-        if master:
-            return UdpLink.master_end(options.address, key=key, age_check=age, **options.extra)
-        host, port = options.address
-        return UdpLink.slave_end(host=host, port=port, key=key, age_check=age, **options.extra)
-    if options.kind == "zenoh":
-        from wbc.link.zenoh_link import ZenohLink
-
-        return ZenohLink(
-            master, listen=options.listen, connect=options.connect, key=key, age_check=age, **options.extra
-        )
-    raise ValueError(f"unknown link {options.kind!r}; use 'udp' or 'zenoh'")
 
 
 class _Stop:
