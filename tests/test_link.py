@@ -92,11 +92,14 @@ def reseal(data: bytearray, key: bytes | None) -> bytearray:
     return data
 
 
-def expected_reason(data: bytes, size: int, key: bytes | None) -> RejectReason:
-    """Why a datagram that is not a valid MASTER packet of ``size`` bytes must be rejected by a slave,
-    which judges a datagram whose kind byte names HELLO or CONTROL by that kind's size instead."""
+def expected_reason(data: bytes, size: int, key: bytes | None, session: int | None = None) -> RejectReason:
+    """Why a datagram that is not a valid MASTER packet of ``size`` bytes must be rejected by a slave in
+    session ``session``: its id is read before anything else but the size of a header (a HELLO has its
+    own codec), and a datagram whose kind byte names HELLO or CONTROL is judged by that kind's size."""
     if len(data) < 40:
         return RejectReason.SIZE
+    if session is not None and data[3] != Kind.HELLO and struct.unpack_from("<Q", data, 8)[0] != session:
+        return RejectReason.SESSION
     if data[3] in (Kind.HELLO, Kind.CONTROL):
         size = packet_size(Kind(data[3]), key is not None)
     magic, version, kind = struct.unpack_from("<HBB", data)
@@ -127,6 +130,7 @@ events = st.lists(
         st.tuples(st.sampled_from(["stale", "future"]), st.integers(-1, 3)),
         st.tuples(st.just("replay"), st.integers(0, 1000)),
         st.tuples(st.just("random"), st.binary(max_size=260)),
+        st.tuples(st.just("random_in_session"), st.binary(min_size=24, max_size=240)),
         st.tuples(st.just("truncate"), st.integers(0, 240)),
         st.tuples(st.just("flip"), st.integers(0, 8 * 232 - 1)),
         st.tuples(st.just("nan"), st.integers(2, 25)),
@@ -158,18 +162,22 @@ class ReceiverModel:
         return None
 
 
-def corrupted(good: bytearray, kind: str, arg: int, key: bytes | None) -> tuple[bytes, RejectReason]:
-    """A damaged copy of a valid packet and the check that owns the damage (layout of wbc.link.packets)."""
+def corrupted(
+    good: bytearray, kind: str, arg: int, key: bytes | None, session: int
+) -> tuple[bytes, RejectReason]:
+    """A damaged copy of a valid packet of ``session`` and the check that owns the damage (layout of
+    wbc.link.packets; the id is read first)."""
     size = len(good)
     if kind == "truncate":
         data = bytes(good[:arg]) if arg < size else bytes(good) + bytes(arg - size + 1)
-        return data, expected_reason(data, size, key)
+        return data, expected_reason(data, size, key, session)
     if kind == "flip":
         byte = (arg % (8 * size)) // 8
         good[byte] ^= 1 << (arg % 8)
         if byte == 3:  # another kind: judged as that kind (or refused as a kind the slave never takes)
-            return bytes(good), expected_reason(bytes(good), size, key)
+            return bytes(good), expected_reason(bytes(good), size, key, session)
         owner = {0: RejectReason.MAGIC, 1: RejectReason.MAGIC, 2: RejectReason.VERSION}
+        owner.update(dict.fromkeys(range(8, 16), RejectReason.SESSION))
         tag_start = size - 16 if key else size
         return bytes(good), owner.get(byte, RejectReason.AUTH if byte >= tag_start else RejectReason.CHECKSUM)
     struct.pack_into("<d", good, 8 * arg, math.nan)  # a timestamp or payload float, re-sealed
@@ -206,9 +214,13 @@ def test_receive_loop_accounts_for_every_datagram(script, keyed):
                 top = max(top, u)
                 reason = model.judge(u, age)
             elif kind == "random":
-                data, reason = arg, expected_reason(arg, codec.size, key)
+                data, reason = arg, expected_reason(arg, codec.size, key, codec.session)
+            elif kind == "random_in_session":  # a real header (id, CRC) before random bytes
+                data = bytes(codec.encode(sample(i), 0, NOW))[:16] + arg
+                reason = expected_reason(data, codec.size, key, codec.session)
             else:
-                data, reason = corrupted(bytearray(codec.encode(sample(i), 0, NOW)), kind, arg, codec.key)
+                good = bytearray(codec.encode(sample(i), 0, NOW))
+                data, reason = corrupted(good, kind, arg, codec.key, codec.session)
             if reason is not None:
                 expected[reason] += 1
             master.send_bytes(data)  # from the session's own address: every check is reached

@@ -16,8 +16,8 @@ protocol on top, the same for every transport:
   message (MASTER on the slave, FEEDBACK on the master); CONTROL messages are kept for
   :meth:`take_control`. Each datagram is either accepted (then perhaps superseded), a handshake
   packet, or rejected and counted under a :class:`RejectReason`, the cheap checks first so that junk
-  costs little: the sender's address (before any decoding), the session id read from the header
-  (before the HMAC), then the codec's checks (size … rotation), then sequence order (duplicate / old
+  costs little: the size of a header, the sender's address (before any decoding), the session id read
+  from the header (before the HMAC), then the codec's checks (size … rotation), then sequence order (duplicate / old
   / a jump of more than ``max_jump``, 32-bit serial-number arithmetic), then age. ``poll`` never raises
   on what arrives.
 - **Age**, both ways bounded in every mode but NONE. SAME_HOST: age = now − t_send, both ends reading
@@ -433,6 +433,8 @@ class LinkEndpoint:
         session = self._session_of(view, source)
         if session is None:
             return RejectReason.ADDRESS if self.session or self.pending else RejectReason.SESSION
+        if int.from_bytes(view[8:16], "little") != session.id:
+            return RejectReason.SESSION  # before the HMAC: another session's packets cost no crypto
         codec = session.codecs[self._accepted_kinds.get(kind, self._data_kind)]
         control = kind == Kind.CONTROL
         header = self._scratch_header
