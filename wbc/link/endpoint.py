@@ -16,10 +16,10 @@ protocol on top, the same for every transport:
   message (MASTER on the slave, FEEDBACK on the master); CONTROL messages are kept for
   :meth:`take_control`. Each datagram is either accepted (then perhaps superseded), a handshake
   packet, or rejected and counted under a :class:`RejectReason`, the cheap checks first so that junk
-  costs little: the size of a header, the sender's address (before any decoding), the session id read
-  from the header (before the HMAC), then the codec's checks (size … rotation), then sequence order (duplicate / old
-  / a jump of more than ``max_jump``, 32-bit serial-number arithmetic), then age. ``poll`` never raises
-  on what arrives.
+  costs little: the size of a header, the sender's address (before any decoding), the session id
+  read from the header (before the HMAC), then the codec's checks (size … rotation), then sequence
+  order (duplicate / old / a jump of more than ``max_jump``, 32-bit serial-number arithmetic), then
+  age. ``poll`` never raises on what arrives.
 - **Age**, both ways bounded in every mode but NONE. SAME_HOST: age = now − t_send, both ends reading
   one clock. ECHO (clocks unrelated): age ≈ RTT/2 = (now − t_echo − t_hold)/2 from the FRI-style echo
   that every packet of a session carries (the handshake provides the first), and the packet's apparent
