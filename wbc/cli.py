@@ -300,6 +300,9 @@ def main(argv: list[str] | None = None) -> int:
     except SessionError as error:
         print(f"teleop: error: {error}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # before a loop's own handler is in place (start-up): no traceback
+        print("teleop: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -164,7 +164,7 @@ class LinkEndpoint:
         max_jump: int = 1 << 16,
         hello_interval_s: float = 0.05,
         rehandshake_after_s: float = 1.0,
-        takeover_after_s: float = 0.2,
+        takeover_after_s: float = 0.5,
     ) -> None:
         if not (math.isfinite(max_age) and max_age > 0.0):
             raise ValueError(f"max_age: must be finite and > 0 s, got {max_age}")

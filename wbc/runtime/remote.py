@@ -129,10 +129,16 @@ def run_master(
         if keys is not None:
             _say(f"teleop: {HELP}")
 
+        sessions = [0]
+
         def tick(now: float) -> bool:
             nonlocal failure
             station.tick(now)
             cycle[0] += 1
+            if end.counters.sessions != sessions[0]:
+                sessions[0] = end.counters.sessions
+                again = " again (the clutch waits for a fresh press)" if sessions[0] > 1 else ""
+                _say(f"teleop: session with the slave at {target} open{again}")
             if keys is not None and cycle[0] % KEY_EVERY == 0:
                 _operator_keys(station, keys.read(), now)
             heard = station.feedback_time if station.feedback_count else start
@@ -187,6 +193,11 @@ def _operator_keys(station: MasterStation, typed: str, now: float) -> None:
         _say(f"teleop: asking the slave for force feedback {state}, scale {wanted[0]:.3f}")
 
 
+def _peer_name(end) -> str:
+    peer = end.session.peer if end.session is not None else None
+    return f"{peer[0]}:{peer[1]}" if isinstance(peer, tuple) else str(peer)
+
+
 def _describe(options: LinkOptions) -> str:
     if options.kind == "udp" and options.address is not None:
         return f"{options.address[0]}:{options.address[1]}"
@@ -235,9 +246,14 @@ def run_slave(
     travel = [0.0]
     last_tool = np.array(controller.output.tool_position)
 
+    sessions = [0]
+
     def tick(now: float) -> None:
         station.tick(now)
         cycle_us.append(float(controller.output.compute_us[0]))
+        if end.counters.sessions != sessions[0]:
+            sessions[0] = end.counters.sessions
+            _say(f"teleop: session {sessions[0]} open, with the master at {_peer_name(end)}")
         receive.add(float(station.link_us[0]))
         tool = controller.output.tool_position
         travel[0] += math.dist(tool, last_tool)

@@ -1,0 +1,233 @@
+"""``teleop master`` and ``teleop slave`` through the real command line, in subprocesses: the link fails
+closed (every refusal one line on stderr, status 2, no traceback), a master that hears no slave says
+so and fails, SIGINT ends both cleanly over a keyed session, and a flood of forged datagrams during a
+driven session costs it nothing."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+TELEOP = [sys.executable, "-m", "wbc.cli"]
+KEY = "0123456789abcdef-shared-key"
+
+
+def _env(**extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "WBC_TELEOP_KEY"}
+    env["MUJOCO_GL"] = os.environ.get("MUJOCO_GL", "egl")
+    return {**env, **extra}
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _key_file(tmp_path: Path, content: bytes) -> str:
+    path = tmp_path / "key"
+    path.write_bytes(content)
+    return str(path)
+
+
+REFUSALS = [
+    (["slave", "--key", KEY], {}, "--key is refused"),
+    (["master", "--to", "127.0.0.1:9", "--key", ""], {}, "--key-file PATH, or set $WBC_TELEOP_KEY"),
+    (["slave", "--listen", "0.0.0.0:{port}"], {}, "--listen 0.0.0.0 is not loopback and there is no key"),
+    (["master", "--to", "0.0.0.0:{port}"], {}, "--to 0.0.0.0 is not loopback"),
+    (["slave", "--link", "zenoh", "--listen", "tcp/0.0.0.0:{port}"], {}, "--listen 0.0.0.0 is not loopback"),
+    (["slave"], {"WBC_TELEOP_KEY": ""}, "$WBC_TELEOP_KEY is empty"),
+    (["slave", "--key-file", "{empty}"], {}, "is empty"),
+    (["slave", "--key-file", "{short}"], {}, "holds 5 bytes: a key needs at least 16"),
+    (["master", "--to", "127.0.0.1:9", "--key-file", "{missing}"], {}, "cannot read it"),
+    (["master", "--link", "zenoh", "--to", "127.0.0.1:9"], {}, "--to is the UDP address"),
+    (["master"], {}, "--to HOST:PORT"),
+]
+
+
+@pytest.mark.parametrize(("args", "env", "message"), REFUSALS)
+def test_every_refusal_is_one_line_status_2_and_no_traceback(tmp_path, args, env, message):
+    files = {
+        "empty": _key_file(tmp_path, b"\n"),
+        "missing": str(tmp_path / "nothere"),
+        "port": str(_free_port()),
+    }
+    (tmp_path / "short").write_bytes(b"short")
+    files["short"] = str(tmp_path / "short")
+    argv = [a.format(**files) for a in args]
+    done = subprocess.run([*TELEOP, *argv], env=_env(**env), capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("teleop: error: "), done.stderr
+    assert message in lines[0] and "Traceback" not in done.stderr
+    assert done.stdout == ""
+
+
+def test_insecure_lets_a_non_loopback_listener_run_and_warns(tmp_path):
+    argv = ["slave", "--listen", f"0.0.0.0:{_free_port()}", "--insecure", "--duration", "0.3"]
+    done = subprocess.run([*TELEOP, *argv], env=_env(), capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stderr.splitlines() == [
+        "teleop: warning: --listen 0.0.0.0 without a key (--insecure): packets are not authenticated"
+    ]
+
+
+def test_a_master_that_hears_no_slave_says_so_and_fails():
+    port = _free_port()
+    argv = ["master", "--to", f"127.0.0.1:{port}", "--feedback-timeout", "0.5", "--duration", "30"]
+    done = subprocess.run([*TELEOP, *argv], env=_env(), capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1
+    assert done.stderr.splitlines() == [
+        f"teleop: error: no answer from a slave at 127.0.0.1:{port} for 0.5 s "
+        "(is `teleop slave` running there, with the same key and link?)"
+    ]
+
+
+def _wait_for_line(path: Path, text: str, timeout: float = 60.0) -> None:
+    """Wait until the file a process writes its stderr to holds ``text``."""
+    deadline = time.monotonic() + timeout
+    while text not in path.read_text():
+        assert time.monotonic() < deadline, f"no {text!r} in {path.read_text()!r}"
+        time.sleep(0.05)
+
+
+def test_sigint_ends_master_and_slave_cleanly_over_a_keyed_session(tmp_path):
+    """A session keyed from a file; SIGINT to the master (exit 0, its counters), then to the slave
+    (exit 0, metrics.json). The master's loss afterwards is the slave's watchdog trip, and nothing else."""
+    port, out = _free_port(), tmp_path / "slave"
+    key = ["--key-file", _key_file(tmp_path, KEY.encode() + b"\n")]
+    slave_err, master_err = tmp_path / "slave.err", tmp_path / "master.err"
+    with slave_err.open("w") as err:
+        slave = subprocess.Popen(
+            [*TELEOP, "slave", "--listen", f"127.0.0.1:{port}", "--out", str(out), *key],
+            env=_env(),
+            stdout=subprocess.PIPE,
+            stderr=err,
+            text=True,
+        )
+    master = None
+    try:
+        with master_err.open("w") as err:
+            master = subprocess.Popen(
+                [*TELEOP, "master", "--to", f"127.0.0.1:{port}", "--duration", "60", *key],
+                env=_env(),
+                stdout=subprocess.PIPE,
+                stderr=err,
+                text=True,
+            )
+        _wait_for_line(master_err, "session with the slave")
+        time.sleep(2.0)
+        master.send_signal(signal.SIGINT)
+        m_out, _ = master.communicate(timeout=30)
+        assert master.returncode == 0, master_err.read_text()
+        counters = json.loads(m_out)
+        assert counters["link"]["sessions"] == 1 and counters["link"]["accepted"] > 100
+        slave.send_signal(signal.SIGINT)
+        slave.communicate(timeout=30)
+        assert slave.returncode == 0, slave_err.read_text()
+        assert "session 1 open, with the master at 127.0.0.1:" in slave_err.read_text()
+    finally:
+        for process in (master, slave):
+            if process is not None and process.poll() is None:
+                process.kill()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["sessions"] == 1
+    # Every packet the master sent was accepted, or refused as stale when this machine stalled a loop.
+    assert set(metrics["rejected_by_reason"]) <= {"stale"}
+    assert metrics["packets_accepted"] + metrics["packets_rejected"] == counters["link"]["sent"]
+    assert metrics["watchdog_trips"] >= 1  # the master stopped before the slave
+    for key_name in ("link_median_us", "link_p99_us", "force_scale", "force_feedback", "force_controls"):
+        assert key_name in metrics
+
+
+def _flooder(port: int, rate: float, seconds: float) -> subprocess.Popen:
+    """A process sending ``rate`` datagrams per second for ``seconds`` to the slave's port: well-formed
+    MASTER packets of protocol 2 (valid CRC) with random tags, from an address that is not the master's."""
+    script = f"""
+import os, socket, struct, time, zlib
+sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+head = struct.pack("<HBBIQddd", 0x5754, 2, 1, 0, 0, time.monotonic(), 0.0, -1.0) + bytes(172)
+body = head + struct.pack("<I", zlib.crc32(head))
+sent, start, burst = 0, time.monotonic(), max(1, int({rate} / 1000))
+while time.monotonic() - start < {seconds}:
+    for _ in range(burst):
+        try:
+            sock.sendto(body + os.urandom(16), ("127.0.0.1", {port}))
+            sent += 1
+        except OSError:
+            pass
+    time.sleep(max(0.0, start + sent / {rate} - time.monotonic()))
+print(sent)
+"""
+    return subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+
+
+def _driven_session(tmp_path: Path, name: str, flood_rate: float) -> tuple[dict, dict, int]:
+    """``teleop slave`` + ``teleop master`` (simulated Touch, the default scenario) for 6 s of session;
+    with ``flood_rate`` > 0 a flood runs through the middle 4 s. Returns slave metrics, master counters
+    and the datagrams the flooder sent."""
+    port, out = _free_port(), tmp_path / name
+    slave_err = tmp_path / f"{name}.err"
+    with slave_err.open("w") as err:
+        slave = subprocess.Popen(
+            [*TELEOP, "slave", "--listen", f"127.0.0.1:{port}", "--out", str(out), "--duration", "60"],
+            env=_env(),
+            stdout=subprocess.PIPE,
+            stderr=err,
+            text=True,
+        )
+    master = flood = None
+    try:
+        master = subprocess.Popen(
+            [*TELEOP, "master", "--to", f"127.0.0.1:{port}", "--duration", "6"],
+            env=_env(),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        _wait_for_line(slave_err, "session 1 open")
+        time.sleep(1.0)
+        flood = _flooder(port, flood_rate, 4.0) if flood_rate else None
+        m_out, m_err = master.communicate(timeout=60)
+        assert master.returncode == 0, m_err
+        flooded = int(flood.communicate(timeout=30)[0]) if flood is not None else 0
+        slave.send_signal(signal.SIGTERM)
+        slave.communicate(timeout=30)
+        assert slave.returncode == 0
+    finally:
+        for process in (master, slave, flood):
+            if process is not None and process.poll() is None:
+                process.kill()
+    return json.loads((out / "metrics.json").read_text()), json.loads(m_out), flooded
+
+
+def test_a_flood_during_a_driven_session_costs_it_nothing(tmp_path):
+    """The issue's flood (20 000 forged datagrams per second, here for 4 s) during a driven session,
+    with a quiet session run just before it in the same test. The slave's loop never sees one of the
+    forged datagrams (its socket is pinned to the master; the kernel drops the rest): every packet the
+    master sent arrived, as in the quiet run. Counts only, no times: on this shared machine a stall
+    can make a packet stale or trip the watchdog in either run, so the flood is held to the quiet
+    run's stale packets and watchdog trips, plus a stall's worth."""
+    quiet, quiet_master, _ = _driven_session(tmp_path, "quiet", 0.0)
+    flooded, flooded_master, sent = _driven_session(tmp_path, "flood", 20_000.0)
+    assert sent > 40_000  # the flood did run
+    for run, master in ((quiet, quiet_master), (flooded, flooded_master)):
+        reasons = run["rejected_by_reason"]
+        # Forged datagrams the loop saw: only while the socket was unpinned, i.e. the master had been
+        # silent for the takeover time (a stall of the machine); every one refused by address or id.
+        seen = sum(n for reason, n in reasons.items() if reason != "stale")
+        assert set(reasons) <= {"stale", "address", "session"}, run
+        assert seen <= 0.01 * sent, run
+        assert run["packets_received"] - seen == master["link"]["sent"] + run["handshake_packets"], run
+        assert run["sessions"] == 1 and run["engagements"] >= 1
+    stale = {name: run["rejected_by_reason"].get("stale", 0) for name, run in (("q", quiet), ("f", flooded))}
+    assert stale["f"] <= stale["q"] + 5
+    assert flooded["watchdog_trips"] <= quiet["watchdog_trips"] + 1
