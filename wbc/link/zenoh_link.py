@@ -47,6 +47,17 @@ def endpoint_host(endpoint: str) -> str:
     return host[1:-1] if host.startswith("[") and host.endswith("]") else host
 
 
+def zenoh_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> Any:
+    """A peer-mode Zenoh configuration: these endpoints, multicast scouting off."""
+    zenoh = import_zenoh()
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    return config
+
+
 class ZenohLink(LinkEndpoint):
     """One end of the link over Zenoh (module docstring); the protocol options are the endpoint's."""
 
@@ -66,13 +77,8 @@ class ZenohLink(LinkEndpoint):
             raise ValueError("a Zenoh link needs a --listen or a --connect endpoint")
         super().__init__(master, **options)
         zenoh = import_zenoh()
-        config = zenoh.Config()
-        config.insert_json5("mode", '"peer"')
-        config.insert_json5("listen/endpoints", json.dumps(list(listen)))
-        config.insert_json5("connect/endpoints", json.dumps(list(connect)))
-        config.insert_json5("scouting/multicast/enabled", "false")
         self.listen, self.connect = tuple(listen), tuple(connect)
-        self._zenoh = zenoh.open(config)
+        self._zenoh = zenoh.open(zenoh_config(listen, connect))
         ours, theirs = ("master", "slave") if master else ("slave", "master")
         self._publisher = self._zenoh.declare_publisher(
             f"{prefix}/{ours}",
