@@ -243,7 +243,7 @@ def test_receive_loop_accounts_for_every_datagram(script, keyed):
 
 def test_poll_returns_only_the_newest_valid_message_of_a_burst():
     clock = FakeClock()
-    slave = UdpLink.slave_end(clock=clock)
+    slave = UdpLink.slave_end(clock=clock, receive_budget_s=1.0)  # one poll takes the whole burst
     master = UdpLink.master_end(slave.address, clock=clock)
     with slave, master:
         handshake(master, slave)
@@ -267,6 +267,24 @@ def test_poll_returns_only_the_newest_valid_message_of_a_burst():
         assert slave.poll() is None
         report = json.loads(json.dumps(slave.counters.as_dict()))
         assert report["rejected"]["old"] == 1 and report["accepted"] == 5
+
+
+def test_a_poll_stops_reading_when_its_time_budget_is_spent():
+    """A budget too small for even one datagram: each poll reads exactly one (the check follows each
+    read), leaves the rest queued for the next polls, and counts the stop; nothing is lost."""
+    clock = FakeClock()
+    slave = UdpLink.slave_end(clock=clock, receive_budget_s=1e-12)
+    master = UdpLink.master_end(slave.address, clock=clock)
+    with slave, master:
+        handshake(master, slave)
+        base, stops = slave.counters.received, slave.counters.budget_stops
+        for i in range(10):
+            master.send(sample(i))
+        time.sleep(0.02)
+        for n in range(1, 11):
+            assert slave.poll() is not None and slave.counters.received == base + n
+        assert slave.counters.budget_stops - stops == 10 and slave.counters.accepted == 10
+        assert slave.last_header.seq == 9 and slave.counters.lost == 0
 
 
 # ---------------------------------------------------------------- sequence numbers, age, keys

@@ -12,7 +12,9 @@ protocol on top, the same for every transport:
   heard no valid feedback for ``rehandshake_after_s`` drops its session and says HELLO again: a
   restarted slave, which knows no session, is back as soon as it answers. ``counters.sessions``
   counts the sessions this end has opened, so a caller can tell that its peer changed.
-- **Receiving**. ``poll`` reads at most ``max_drain`` datagrams and returns only the newest valid data
+- **Receiving**. ``poll`` reads at most ``max_drain`` datagrams, and stops early once it has spent
+  ``receive_budget_s`` (what is left waits for the next poll, or overflows the socket's buffer), so
+  that receiving is a bounded slice of a control cycle whatever arrives; it returns only the newest valid data
   message (MASTER on the slave, FEEDBACK on the master); CONTROL messages are kept for
   :meth:`take_control`. Each datagram is either accepted (then perhaps superseded), a handshake
   packet, or rejected and counted under a :class:`RejectReason`, the cheap checks first so that junk
@@ -93,7 +95,8 @@ class LinkCounters:
 
     ``superseded`` counts accepted packets that a newer one replaced within the same poll; ``lost``
     counts sequence numbers skipped by accepted packets (dropped or arrived too late); ``sessions``
-    the sessions opened; ``controls`` the CONTROL messages accepted.
+    the sessions opened; ``controls`` the CONTROL messages accepted; ``budget_stops`` the polls that
+    stopped reading because their time budget was spent.
     """
 
     sent: int = 0
@@ -107,6 +110,7 @@ class LinkCounters:
     handshake_packets: int = 0
     sessions: int = 0
     controls: int = 0
+    budget_stops: int = 0
     rejected: dict[RejectReason, int] = field(default_factory=lambda: dict.fromkeys(RejectReason, 0))
 
     @property
@@ -161,6 +165,7 @@ class LinkEndpoint:
         clock: Callable[[], float] = time.monotonic,
         initial_sequence: int = 0,
         max_drain: int = 256,
+        receive_budget_s: float = 2e-4,
         max_jump: int = 1 << 16,
         hello_interval_s: float = 0.05,
         rehandshake_after_s: float = 1.0,
@@ -179,6 +184,7 @@ class LinkEndpoint:
             ("hello_interval_s", hello_interval_s),
             ("rehandshake_after_s", rehandshake_after_s),
             ("takeover_after_s", takeover_after_s),
+            ("receive_budget_s", receive_budget_s),
         ):
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name}: must be finite and > 0 s, got {value}")
@@ -189,6 +195,7 @@ class LinkEndpoint:
         self.clock = clock
         self.initial_sequence = initial_sequence
         self.max_drain = max_drain
+        self.receive_budget_s = receive_budget_s
         self.max_jump = max_jump
         self.hello_interval_s = hello_interval_s
         self.rehandshake_after_s = rehandshake_after_s
@@ -308,6 +315,8 @@ class LinkEndpoint:
         self._keep_session(now)
         got = False
         counters = self._counters
+        elapsed = time.perf_counter
+        stop = elapsed() + self.receive_budget_s
         for _ in range(self.max_drain):
             datagram = self._receive()
             if datagram is None:
@@ -326,6 +335,9 @@ class LinkEndpoint:
                 counters.handshake_packets += 1
             else:
                 counters.rejected[outcome] += 1
+            if elapsed() > stop:
+                counters.budget_stops += 1
+                break
         return self._latest if got else None
 
     # ------------------------------------------------------------------ sessions
