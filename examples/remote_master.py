@@ -1,11 +1,12 @@
 """The master side alone, streaming to a slave on another host (the study's two PCs).
 
-On the slave PC:   teleop slave --backend hebi --listen 0.0.0.0:47000 --remote --key "$WBC_TELEOP_KEY"
-On this PC:        python examples/remote_master.py SLAVE_HOST:47000 [--sim]
+On the slave PC:   teleop slave --backend hebi --listen 0.0.0.0:47000 --remote --key-file ~/.teleop-key
+On this PC:        WBC_TELEOP_KEY="$(cat ~/.teleop-key)" python examples/remote_master.py SLAVE:47000 [--sim]
 
-Both ends share a key (at least 16 characters, in $WBC_TELEOP_KEY): every packet carries an HMAC, so
-no other host can command the arm. ``--remote`` makes both ends judge packet age from round trips
-(the two PCs' clocks are not the same clock). Ctrl-C stops cleanly.
+Both ends share a key (at least 16 bytes; the slave reads it from a file, this script from
+$WBC_TELEOP_KEY, never from the command line): every packet of the session carries an HMAC, so no
+other host can command the arm. ``--remote`` makes both ends judge packet age from round trips (the
+two PCs' clocks are not the same clock). Ctrl-C stops cleanly.
 """
 
 import os

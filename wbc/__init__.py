@@ -4,7 +4,8 @@
   May import ``tasks``, ``robots``.
 - ``wbc.control``: the one-cycle controller, its settings, reference smoothing, the torque layer,
   contact estimation, the watchdog. May import ``wbc.ik``, ``retarget``, ``tasks``, ``robots``.
-- ``wbc.link``: the master ↔ slave packets, their codec kernel, the UDP transport. May import ``robots``.
+- ``wbc.link``: the master ↔ slave packets, their codec kernel, sessions, the UDP and Zenoh transports.
+  May import ``robots``.
 - ``wbc.record``: recording a run, its MCAP log, metrics, clearances, plots. May import ``robots``,
   ``tasks``.
 - ``wbc.runtime``: the stations, the master process, pacing, the simulated session, the remote

@@ -283,7 +283,9 @@ class HebiBackend:
 
     def close(self) -> None:
         """Stop streaming: no more commands are sent (the modules drop the last one after the
-        command lifetime) and the feedback thread stops. Idempotent."""
+        command lifetime and go limp, wherever the arm is) and the feedback thread stops. Idempotent.
+        A caller that may leave the arm moving parks it first (``teleop slave`` does:
+        wbc/runtime/park.py brakes it to rest under gravity compensation and tells the user)."""
         if self._closed:
             return
         self._closed = True
