@@ -133,7 +133,7 @@ def test_packets_of_another_session_are_refused_even_from_the_masters_address(mo
         exchange(master, slave, clock, 5)
         old = [bytes(master.encode(sample(900 + i))) for i in range(3)]  # never sent: fresh, but old id
         master.session = None  # the master re-handshakes: a new session between the same two ends
-        clock.t += 0.3  # past the takeover time
+        clock.t += 0.6  # past the takeover time
         handshake(master, slave)
         assert exchange(master, slave, clock, 5, start=10) == 5 and slave.counters.sessions == 2
         accepted = slave.counters.accepted

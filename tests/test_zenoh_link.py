@@ -78,6 +78,26 @@ def test_a_master_with_another_key_gets_no_session_over_zenoh():
         assert master.session is None and slave.session is None and slave.pending is None
 
 
+def test_a_second_master_cannot_take_a_live_session_over_zenoh():
+    """Zenoh gives no addresses to pin: a second master (with the key) saying HELLO while the first one
+    streams is answered with nothing (``busy``)."""
+    master, slave = _pair(KEY, prefix="wbc-teleop/busy")
+    endpoint = slave.listen[0]
+    second = ZenohLink.master_end(connect=[endpoint], key=KEY, prefix="wbc-teleop/busy")
+    with master, slave, second:
+        _until(lambda: master.session is not None, lambda: (master.poll(), slave.poll()))
+        deadline = time.monotonic() + 1.5
+        while time.monotonic() < deadline:
+            master.send(MasterSample())
+            second.poll()
+            if slave.poll() is not None:
+                slave.send(SlaveFeedback())
+            master.poll()
+            time.sleep(1e-3)
+        assert second.session is None and slave.counters.rejected[RejectReason.BUSY] >= 5
+        assert slave.counters.sessions == 1
+
+
 def test_zenoh_endpoints_are_parsed_or_refused():
     assert endpoint_host("tcp/127.0.0.1:7447") == "127.0.0.1"
     assert endpoint_host("udp/[::1]:7447") == "::1"

@@ -6,9 +6,10 @@ protocol on top, the same for every transport:
 - **Sessions** (wbc.link.handshake). The master end, while it has no session, sends a HELLO every
   ``hello_interval_s`` from ``poll``; the slave end answers each with a WELCOME and holds the session
   *pending* until the first packet tagged with its key arrives, which confirms it and pins the peer's
-  address. A slave whose session is live (a valid packet within ``takeover_after_s``) answers another
-  address's HELLO with nothing (``busy``); once it has been silent that long a new master can take over
-  (a restarted master is back within ``takeover_after_s`` + ``hello_interval_s``). A master that has
+  address. A slave whose session is live (a valid packet within ``takeover_after_s``) answers any
+  HELLO with nothing (``busy``; over UDP one from another address does not even arrive); once it has
+  been silent that long a new master can take over (a restarted master is back within
+  ``takeover_after_s`` + ``hello_interval_s``). A master that has
   heard no valid feedback for ``rehandshake_after_s`` drops its session and says HELLO again: a
   restarted slave, which knows no session, is back as soon as it answers. ``counters.sessions``
   counts the sessions this end has opened, so a caller can tell that its peer changed.
@@ -379,8 +380,8 @@ class LinkEndpoint:
         active, pending, nonce = self.session, self.pending, self._hello.nonce
         if active is not None and (active.master_nonce == nonce).all():
             return RejectReason.DUPLICATE  # a late copy of the HELLO that opened the current session
-        if active is not None and source != active.peer and now - active.last_valid <= self.takeover_after_s:
-            return RejectReason.BUSY
+        if active is not None and now - active.last_valid <= self.takeover_after_s:
+            return RejectReason.BUSY  # from another master, or from this one (Zenoh: every source alike)
         if pending is None or pending.peer != source or not (pending.master_nonce == nonce).all():
             pending = self.pending = Session.open(
                 self.key, nonce, fresh_nonce(), source, self._session_kinds, now
