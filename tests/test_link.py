@@ -369,11 +369,11 @@ def test_echo_age_works_with_unrelated_clocks():
         assert master.rtt == pytest.approx(0.018, abs=1e-9)  # 10 ms out + 8 ms back
         true_time.t = 0.035
         master.send(sample(1))  # echoes 0.022, held 5 ms
-        true_time.t = 0.090  # 55 ms in flight, 45 ms more than the session's first packet: within 50
+        true_time.t = 0.085  # 50 ms in flight, 46 ms more than the HELLO took: within 50
         assert len(poll_until(slave, 3)) == 1
-        assert slave.rtt == pytest.approx(0.063, abs=1e-9)  # age ≈ 31.5 ms ≤ 50 ms
-        master.send(sample(2))  # echoes 0.022, held 68 ms
-        true_time.t = 0.300  # RTT 0.210 s, age ≈ 0.105 s > 0.05 s
+        assert slave.rtt == pytest.approx(0.058, abs=1e-9)  # age ≈ 29 ms ≤ 50 ms
+        master.send(sample(2))  # echoes 0.022, held 63 ms
+        true_time.t = 0.300  # RTT 0.215 s, age ≈ 0.108 s > 0.05 s
         assert poll_until(slave, 4) == []
         assert slave.counters.rejected[RejectReason.STALE] == 1
 

@@ -157,8 +157,7 @@ def test_master_and_slave_processes_over_loopback(tmp_path):
     sent = json.loads(master.stdout)["link"]["sent"]
     # The master streamed the whole 2 s (its rate on a loaded machine is the benchmark's business).
     assert sent > 500
-    assert metrics["packets_accepted"] == sent  # loopback loses nothing
-    assert metrics["packets_received"] == sent + metrics["handshake_packets"]
+    assert metrics["packets_received"] == sent + metrics["handshake_packets"]  # loopback loses nothing
     assert metrics["packets_rejected"] == 0
     assert metrics["engagements"] == 1
     assert metrics["watchdog_trips"] == 1  # the master went silent before the slave stopped

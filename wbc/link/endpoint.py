@@ -6,17 +6,19 @@ protocol on top, the same for every transport:
 - **Sessions** (wbc.link.handshake). The master end, while it has no session, sends a HELLO every
   ``hello_interval_s`` from ``poll``; the slave end answers each with a WELCOME and holds the session
   *pending* until the first packet tagged with its key arrives, which confirms it and pins the peer's
-  address. A slave whose session is live (a valid packet within ``takeover_after_s``) answers any
-  HELLO with nothing (``busy``; over UDP one from another address does not even arrive); once it has
-  been silent that long a new master can take over (a restarted master is back within
-  ``takeover_after_s`` + ``hello_interval_s``). A master that has
-  heard no valid feedback for ``rehandshake_after_s`` drops its session and says HELLO again: a
-  restarted slave, which knows no session, is back as soon as it answers. ``counters.sessions``
-  counts the sessions this end has opened, so a caller can tell that its peer changed.
+  address. A slave whose session is live (a valid packet within ``takeover_after_s``) answers a HELLO
+  from another address with nothing (``busy``; over UDP it does not even arrive), and over a
+  transport without addresses (``addressed`` False: Zenoh) any HELLO; once it has been silent that
+  long a new master can take over (a restarted master is back within ``takeover_after_s`` +
+  ``hello_interval_s``). Its own master, re-handshaking from its address, is answered at once. A
+  master that has heard no valid feedback for ``rehandshake_after_s`` drops its session and says
+  HELLO again: a restarted slave, which knows no session, is back as soon as it answers.
+  ``counters.sessions`` counts the sessions this end has opened, so a caller can tell that its peer
+  changed.
 - **Receiving**. ``poll`` reads at most ``max_drain`` datagrams, and stops early once it has spent
   ``receive_budget_s`` (what is left waits for the next poll, or overflows the socket's buffer), so
-  that receiving is a bounded slice of a control cycle whatever arrives; it returns only the newest valid data
-  message (MASTER on the slave, FEEDBACK on the master); CONTROL messages are kept for
+  that receiving is a bounded slice of a control cycle whatever arrives; it returns only the newest
+  valid data message (MASTER on the slave, FEEDBACK on the master); CONTROL messages are kept for
   :meth:`take_control`. Each datagram is either accepted (then perhaps superseded), a handshake
   packet, or rejected and counted under a :class:`RejectReason`, the cheap checks first so that junk
   costs little: the size of a header, the sender's address (before any decoding), the session id
@@ -27,7 +29,7 @@ protocol on top, the same for every transport:
   one clock. ECHO (clocks unrelated): age ≈ RTT/2 = (now − t_echo − t_hold)/2 from the FRI-style echo
   that every packet of a session carries (the handshake provides the first), and the packet's apparent
   offset now − t_send must stay within ``max_age`` of the session's offset reference, which starts at
-  the session's first packet and may follow the two clocks' drift by at most ``MAX_DRIFT`` (s/s): a
+  the session's HELLO and may follow the two clocks' drift by at most ``MAX_DRIFT`` (s/s): a
   sender's ``t_send`` moved a second, or 10⁶ s, into the future or past is refused.
 
 ``send`` stamps the packet with the end's clock, the session's next sequence number and the echo of
@@ -228,6 +230,10 @@ class LinkEndpoint:
         self._hello_sent = -math.inf
 
     # ------------------------------------------------------------------ the transport's part
+    #: The transport gives each datagram's real source address (UDP), so a HELLO from the session's own
+    #: peer is that master's; False (Zenoh) when every datagram has the same stand-in address.
+    addressed = True
+
     def _receive(self) -> tuple[memoryview, object] | None:
         """The next datagram and its source address, or None when there is none now."""
         raise NotImplementedError
@@ -381,11 +387,13 @@ class LinkEndpoint:
         if active is not None and (active.master_nonce == nonce).all():
             return RejectReason.DUPLICATE  # a late copy of the HELLO that opened the current session
         if active is not None and now - active.last_valid <= self.takeover_after_s:
-            return RejectReason.BUSY  # from another master, or from this one (Zenoh: every source alike)
+            if source != active.peer or not self.addressed:
+                return RejectReason.BUSY  # another master (or, without addresses, maybe another)
         if pending is None or pending.peer != source or not (pending.master_nonce == nonce).all():
             pending = self.pending = Session.open(
                 self.key, nonce, fresh_nonce(), source, self._session_kinds, now
             )
+            pending.offset, pending.offset_time = now - header.t_send, now  # the ECHO offset's reference
         pending.peer_t_send = header.t_send
         pending.peer_t_received = now
         welcome = self._welcome

@@ -61,6 +61,8 @@ def zenoh_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> Any
 class ZenohLink(LinkEndpoint):
     """One end of the link over Zenoh (module docstring); the protocol options are the endpoint's."""
 
+    addressed = False
+
     def __init__(
         self,
         master: bool,
