@@ -40,6 +40,7 @@ round trip RTT = now − t_echo − t_hold on its own clock.
 from __future__ import annotations
 
 import math
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -63,6 +64,9 @@ from wbc.link.packets import (
 )
 
 _HALF_MODULUS = SEQUENCE_MODULUS // 2
+_HEADER_SIZE = HEADER.size
+_ID = struct.Struct("<Q")  # the session id, at offset 8 of every header
+_HELLO, _WELCOME, _CONTROL_KIND = int(Kind.HELLO), int(Kind.WELCOME), int(Kind.CONTROL)
 #: Largest drift of the peer's clock against ours that the ECHO offset reference follows (s per s):
 #: ten times a poor crystal's 100 ppm.
 MAX_DRIFT = 1e-3
@@ -194,6 +198,9 @@ class LinkEndpoint:
         self.is_master = master
         self.key = validate_key(key)
         self.age_check = AgeCheck(age_check)
+        self._same_host = self.age_check is AgeCheck.SAME_HOST
+        self._echo = self.age_check is AgeCheck.ECHO
+        self._delta = 0
         self.max_age = max_age
         self.clock = clock
         self.initial_sequence = initial_sequence
@@ -444,23 +451,24 @@ class LinkEndpoint:
     # ------------------------------------------------------------------ one datagram
     def _handle(self, view: memoryview, source: object, now: float) -> RejectReason | str:
         """Handle one datagram (module docstring's order of checks); the outcome or the reason."""
-        if len(view) < HEADER.size:
+        if len(view) < _HEADER_SIZE:
             return RejectReason.SIZE
         kind = view[3]
-        if kind == Kind.HELLO and not self.is_master:
+        if kind == _HELLO and not self.is_master:
             return self._on_hello(view, source, now)
-        if kind == Kind.WELCOME and self.is_master:
+        if kind == _WELCOME and self.is_master:
             return self._on_welcome(view, source, now)
-        session = self._session_of(view, source)
-        if session is None:
-            return RejectReason.ADDRESS if self.session or self.pending else RejectReason.SESSION
-        if int.from_bytes(view[8:16], "little") != session.id:
+        session = self.session
+        if self.pending is not None or session is None or source != session.peer:
+            session = self._session_of(view, source)
+            if session is None:
+                return RejectReason.ADDRESS if self.session or self.pending else RejectReason.SESSION
+        if _ID.unpack_from(view, 8)[0] != session.id:
             return RejectReason.SESSION  # before the HMAC: another session's packets cost no crypto
+        control = kind == _CONTROL_KIND
         codec = session.codecs[self._accepted_kinds.get(kind, self._data_kind)]
-        control = kind == Kind.CONTROL
         header = self._scratch_header
-        out = self._control_scratch if control else self._scratch
-        reason = codec.check(view, header, out)
+        reason = codec.check(view, header, self._control_scratch if control else self._scratch)
         if reason is None:
             reason = self._judge(session, header, now)
         if reason is not None:
@@ -483,7 +491,7 @@ class LinkEndpoint:
         if pending is not None and source == pending.peer:
             if active is None or source != active.peer:
                 return pending
-            return pending if int.from_bytes(view[8:16], "little") == pending.id else active
+            return pending if _ID.unpack_from(view, 8)[0] == pending.id else active
         if active is not None and source == active.peer:
             return active
         return None
@@ -496,37 +504,44 @@ class LinkEndpoint:
         return None
 
     def _judge(self, session: Session, header: PacketHeader, now: float) -> RejectReason | None:
-        """Sequence order and jump, then age (module docstring)."""
-        if session.last_seq is not None:
-            delta = sequence_delta(header.seq, session.last_seq)
-            if delta == 0:
-                return RejectReason.DUPLICATE
-            if delta < 0:
-                return RejectReason.OLD
+        """Sequence order and jump, then age (module docstring). Leaves the sequence step in
+        ``_delta`` for :meth:`_accept`."""
+        last = session.last_seq
+        if last is not None:
+            delta = (header.seq - last + _HALF_MODULUS) % SEQUENCE_MODULUS - _HALF_MODULUS
+            if delta <= 0:
+                return RejectReason.DUPLICATE if delta == 0 else RejectReason.OLD
             if delta > self.max_jump:
                 return RejectReason.JUMP
-        check = self.age_check
-        if check is AgeCheck.SAME_HOST:
-            return self._age_reason(now - header.t_send)
-        if check is AgeCheck.ECHO:
-            if header.has_echo:
-                reason = self._age_reason(0.5 * (now - header.t_echo - header.t_hold))
-                if reason is not None:
-                    return reason
-            if session.offset is not None:
-                return self._age_reason(now - header.t_send - session.offset)
-        return None
+            self._delta = delta
+        max_age = self.max_age
+        if self._same_host:
+            age = now - header.t_send
+        elif self._echo:
+            if header.t_hold >= 0.0:  # has an echo
+                age = 0.5 * (now - header.t_echo - header.t_hold)
+                if not -max_age <= age <= max_age:
+                    return RejectReason.STALE if age > 0.0 else RejectReason.FUTURE
+            if session.offset is None:
+                return None
+            age = now - header.t_send - session.offset
+        else:
+            return None
+        if -max_age <= age <= max_age:
+            return None
+        return RejectReason.STALE if age > 0.0 else RejectReason.FUTURE
 
     def _accept(self, session: Session, header: PacketHeader, now: float) -> None:
-        counters = self._counters
         if session.last_seq is not None:
-            counters.lost += sequence_delta(header.seq, session.last_seq) - 1
+            self._counters.lost += self._delta - 1
         session.last_seq = header.seq
         session.peer_t_send = header.t_send
         session.peer_t_received = now
         session.last_valid = now
-        if header.has_echo:
+        if header.t_hold >= 0.0:
             self._rtt = now - header.t_echo - header.t_hold
+        if not self._echo:
+            return
         apparent = now - header.t_send
         if session.offset is None:
             session.offset = apparent
