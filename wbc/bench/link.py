@@ -17,8 +17,9 @@ pending (the socket not yet pinned), one from another address. Forged datagrams 
 while the session is pinned never reach the loop: the kernel drops them.
 
 Flood (``--flood``): ``teleop slave`` + ``teleop master`` (simulated Touch) for a few seconds, quiet,
-then again under ``--flood-rate`` forged datagrams per second from another address; the slave's
-deadline misses, stale packets, watchdog trips and received packets of both runs, side by side.
+then again under ``--flood-rate`` forged datagrams per second from another address, alternated
+``--flood-pairs`` times; the slave's deadline misses, stale packets, watchdog trips and received
+packets of every run, and a machine floor (a paced loop of fixed work) beside them.
 
 Run as ``teleop bench link [--samples 2000] [--flood] [--json FILE]``.
 """
@@ -199,11 +200,12 @@ def latency(samples: int) -> list[dict]:
 
 def receive_cost(batch: int = 64, rounds: int = 200) -> list[dict]:
     """Cost per received datagram of each kind (module docstring), batches interleaved."""
-    slave = UdpLink.slave_end(key=KEY, max_age=1e6)
+    unbounded = {"max_age": 1e6, "receive_budget_s": 1.0}  # the whole batch in one poll
+    slave = UdpLink.slave_end(key=KEY, **unbounded)
     master = UdpLink.master_end(slave.address, key=KEY, max_age=1e6)
     other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     other.bind(("127.0.0.1", 0))
-    pending_slave = UdpLink.slave_end(key=KEY, max_age=1e6)
+    pending_slave = UdpLink.slave_end(key=KEY, **unbounded)
     pending_master = UdpLink.master_end(pending_slave.address, key=KEY, max_age=1e6)
     try:
         for a, b in ((master, slave), (pending_master, pending_slave)):
@@ -354,6 +356,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--flood", action="store_true", help="also a driven session, quiet and flooded")
     parser.add_argument("--flood-rate", type=float, default=20_000.0, help="forged datagrams per second")
     parser.add_argument("--flood-seconds", type=float, default=8.0, help="seconds of each driven session")
+    parser.add_argument("--flood-pairs", type=int, default=2, help="quiet/flooded session pairs, alternated")
     parser.add_argument("--json", type=Path, help="also write the results here")
     args = parser.parse_args(argv)
     results: dict = {"latency": latency(args.samples), "receive_cost": receive_cost()}
@@ -369,13 +372,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {row['datagram']:<45} median {row['median_us']:6.2f}   p99 {row['p99_us']:6.2f}")
     if args.flood:
         with tempfile.TemporaryDirectory() as workdir:
-            runs = [
-                driven_session(rate, args.flood_seconds, Path(workdir)) for rate in (0.0, args.flood_rate)
-            ]
+            rates = (0.0, args.flood_rate) * args.flood_pairs  # alternated: the machine's swings hit both
+            runs = [driven_session(rate, args.flood_seconds, Path(workdir)) for rate in rates]
         floor = run_floor(args.flood_seconds, 0.3e-3, kind="spin")
         results["flood"] = runs
         results["machine_floor"] = dataclasses.asdict(floor)
-        print(f"driven session of {args.flood_seconds:.0f} s, quiet then flooded from another address:")
+        print(f"driven sessions of {args.flood_seconds:.0f} s, quiet and flooded from another address:")
         for run in runs:
             print("  " + ", ".join(f"{key} {value}" for key, value in run.items()))
         print(
