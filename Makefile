@@ -31,6 +31,7 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/teleop bench ik
 	$(VENV)/bin/teleop bench cycle
+	$(VENV)/bin/teleop bench link
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

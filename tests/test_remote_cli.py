@@ -50,6 +50,7 @@ REFUSALS = [
     (["master", "--to", "127.0.0.1:9", "--key-file", "{missing}"], {}, "cannot read it"),
     (["master", "--link", "zenoh", "--to", "127.0.0.1:9"], {}, "--to is the UDP address"),
     (["master"], {}, "--to HOST:PORT"),
+    (["master", "--to", "127.0.0.1:9", "--feedback-timeout", "nan"], {}, "--feedback-timeout: must be"),
 ]
 
 
@@ -89,6 +90,38 @@ def test_a_master_that_hears_no_slave_says_so_and_fails():
         f"teleop: error: no answer from a slave at 127.0.0.1:{port} for 0.5 s "
         "(is `teleop slave` running there, with the same key and link?)"
     ]
+
+
+def test_a_master_whose_slave_stops_says_so_and_fails(tmp_path):
+    """The slave ends (its duration); the master, a second later, says the slave stopped answering."""
+    port = _free_port()
+    err_path = tmp_path / "slave.err"
+    with err_path.open("w") as err:
+        slave = subprocess.Popen(
+            [*TELEOP, "slave", "--listen", f"127.0.0.1:{port}", "--duration", "30"],
+            env=_env(),
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+        )
+    try:
+        master = subprocess.Popen(
+            [*TELEOP, "master", "--to", f"127.0.0.1:{port}", "--feedback-timeout", "1", "--duration", "60"],
+            env=_env(),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        _wait_for_line(err_path, "session 1 open")
+        slave.send_signal(signal.SIGTERM)
+        _, err = master.communicate(timeout=60)
+    finally:
+        for process in (slave, master):
+            if process.poll() is None:
+                process.kill()
+    assert master.returncode == 1
+    assert err.splitlines()[-1] == (
+        f"teleop: error: the slave at 127.0.0.1:{port} stopped answering: no feedback for 1.0 s"
+    )
 
 
 def _wait_for_line(path: Path, text: str, timeout: float = 60.0) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -122,6 +123,12 @@ def _master(args: argparse.Namespace) -> int:
     from wbc.runtime.remote import run_master
 
     key, link = _link(args, master=True)
+    if not (math.isfinite(args.feedback_timeout) and args.feedback_timeout > 0):
+        from wbc.link.keys import LinkConfigError
+
+        raise LinkConfigError(
+            f"--feedback-timeout: must be a positive number of seconds, got {args.feedback_timeout}"
+        )
     result = run_master(
         _scenario(args),
         args.to,
