@@ -181,6 +181,57 @@ def test_sigint_ends_master_and_slave_cleanly_over_a_keyed_session(tmp_path):
         assert key_name in metrics
 
 
+def test_keys_on_the_masters_terminal_change_the_slaves_force_feedback(tmp_path):
+    """The master's stdin a terminal (a pseudo-terminal here): typing ``f`` then ``-`` turns the
+    slave's force feedback off and its force scale down one step, acknowledged over the link."""
+    from wbc.runtime.operator_keys import SCALE_STEP
+
+    port, out = _free_port(), tmp_path / "slave"
+    slave_err, master_err = tmp_path / "slave.err", tmp_path / "master.err"
+    with slave_err.open("w") as err:
+        slave = subprocess.Popen(
+            [*TELEOP, "slave", "--listen", f"127.0.0.1:{port}", "--out", str(out), "--duration", "60"],
+            env=_env(),
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+        )
+    terminal, tty = os.openpty()
+    master = None
+    try:
+        with master_err.open("w") as err:
+            master = subprocess.Popen(
+                [*TELEOP, "master", "--to", f"127.0.0.1:{port}", "--duration", "60"],
+                env=_env(),
+                stdin=tty,
+                stdout=subprocess.PIPE,
+                stderr=err,
+                text=True,
+            )
+        _wait_for_line(master_err, "session with the slave")
+        assert "keys: f = force feedback on/off" in master_err.read_text()
+        os.write(terminal, b"f")
+        _wait_for_line(master_err, "force feedback off, scale")
+        time.sleep(0.5)
+        os.write(terminal, b"-")
+        _wait_for_line(master_err, f"force feedback off, scale {0.1 / SCALE_STEP:.3f}")
+        time.sleep(1.0)
+        master.send_signal(signal.SIGINT)
+        m_out, _ = master.communicate(timeout=30)
+        slave.send_signal(signal.SIGTERM)
+        slave.wait(timeout=30)
+    finally:
+        os.close(terminal)
+        os.close(tty)
+        for process in (master, slave):
+            if process is not None and process.poll() is None:
+                process.kill()
+    assert master.returncode == 0 and json.loads(m_out)["force_requests_acknowledged"] == 2
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["force_feedback"] is False
+    assert metrics["force_scale"] == pytest.approx(0.1 / SCALE_STEP)  # the default scenario: 0.1
+    assert metrics["force_controls"] >= 2
+
+
 def _flooder(port: int, rate: float, seconds: float) -> subprocess.Popen:
     """A process sending ``rate`` datagrams per second for ``seconds`` to the slave's port: well-formed
     MASTER packets of protocol 2 (valid CRC) with random tags, from an address that is not the master's."""
