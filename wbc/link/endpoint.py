@@ -274,11 +274,6 @@ class LinkEndpoint:
         """Newest round-trip estimate (s) from an accepted packet's echo; NaN before the first."""
         return self._rtt
 
-    @property
-    def connected(self) -> bool:
-        """True while this end has a confirmed session."""
-        return self.session is not None
-
     def encode(self, msg: Any) -> memoryview | None:
         """Stamp and encode ``msg`` as the session's next packet; None while there is no session.
 
@@ -508,7 +503,7 @@ class LinkEndpoint:
         ``_delta`` for :meth:`_accept`."""
         last = session.last_seq
         if last is not None:
-            delta = (header.seq - last + _HALF_MODULUS) % SEQUENCE_MODULUS - _HALF_MODULUS
+            delta = sequence_delta(header.seq, last)
             if delta <= 0:
                 return RejectReason.DUPLICATE if delta == 0 else RejectReason.OLD
             if delta > self.max_jump:

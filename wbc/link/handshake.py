@@ -24,11 +24,11 @@ from __future__ import annotations
 import hashlib
 import hmac
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from wbc.link.packets import NONCE_SIZE, Kind, PacketCodec, PacketHeader
+from wbc.link.packets import NONCE_SIZE, Kind, PacketCodec
 
 _KEY_LABEL = b"wbc-teleop session key"
 _ID_LABEL = b"wbc-teleop session id"
@@ -77,7 +77,6 @@ class Session:
     tx_seq: int = 0
     #: The transport receives only from ``peer`` (the slave, while the session is live).
     pinned: bool = False
-    header: PacketHeader = field(default_factory=PacketHeader)
 
     @classmethod
     def open(
