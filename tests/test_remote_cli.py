@@ -72,6 +72,24 @@ def test_every_refusal_is_one_line_status_2_and_no_traceback(tmp_path, args, env
     assert done.stdout == ""
 
 
+def test_a_port_in_use_and_an_unknown_host_are_one_line_each():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        for argv, message in (
+            (
+                ["slave", "--listen", f"127.0.0.1:{port}"],
+                f"--listen 127.0.0.1:{port}: Address already in use",
+            ),
+            (["master", "--to", "no-such-host.invalid:9", "--key-file", "/dev/stdin"], "--to no-such-host"),
+        ):
+            done = subprocess.run(
+                [*TELEOP, *argv], env=_env(), input=KEY, capture_output=True, text=True, timeout=120
+            )
+            lines = done.stderr.splitlines()
+            assert done.returncode == 2 and len(lines) == 1 and message in lines[0], done.stderr
+
+
 def test_insecure_lets_a_non_loopback_listener_run_and_warns(tmp_path):
     argv = ["slave", "--listen", f"0.0.0.0:{_free_port()}", "--insecure", "--duration", "0.3"]
     done = subprocess.run([*TELEOP, *argv], env=_env(), capture_output=True, text=True, timeout=120)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from wbc.link.endpoint import AgeCheck, LinkEndpoint
+from wbc.link.keys import LinkConfigError
 from wbc.link.udp import UdpLink
 
 
@@ -23,19 +24,34 @@ class LinkOptions:
 
 
 def open_link(options: LinkOptions, master: bool, key: bytes | None) -> LinkEndpoint:
-    """The link end the options describe."""
+    """The link end the options describe; LinkConfigError (one line) when the network refuses it (a
+    port in use, a host that does not resolve, a Zenoh endpoint that cannot be opened)."""
     age = AgeCheck.ECHO if options.remote else AgeCheck.SAME_HOST
     if options.kind == "udp":
         if options.address is None:
             raise ValueError("a UDP link needs the slave's HOST:PORT")
-        if master:
-            return UdpLink.master_end(options.address, key=key, age_check=age, **options.extra)
         host, port = options.address
-        return UdpLink.slave_end(host=host, port=port, key=key, age_check=age, **options.extra)
+        try:
+            if master:
+                return UdpLink.master_end(options.address, key=key, age_check=age, **options.extra)
+            return UdpLink.slave_end(host=host, port=port, key=key, age_check=age, **options.extra)
+        except OSError as error:
+            what = "--to" if master else "--listen"
+            raise LinkConfigError(f"{what} {host}:{port}: {error.strerror or error}") from None
     if options.kind == "zenoh":
         from wbc.link.zenoh_link import ZenohLink
 
-        return ZenohLink(
-            master, listen=options.listen, connect=options.connect, key=key, age_check=age, **options.extra
-        )
+        try:
+            return ZenohLink(
+                master,
+                listen=options.listen,
+                connect=options.connect,
+                key=key,
+                age_check=age,
+                **options.extra,
+            )
+        except Exception as error:  # noqa: BLE001 — zenoh raises its own ZError
+            endpoints = " ".join((*options.listen, *options.connect))
+            first = str(error).splitlines()[0] if str(error) else type(error).__name__
+            raise LinkConfigError(f"zenoh {endpoints}: cannot open the session ({first})") from None
     raise ValueError(f"unknown link {options.kind!r}; use 'udp' or 'zenoh'")
