@@ -175,7 +175,7 @@ class LinkEndpoint:
         receive_budget_s: float = 2e-4,
         max_jump: int = 1 << 16,
         hello_interval_s: float = 0.05,
-        rehandshake_after_s: float = 1.0,
+        rehandshake_after_s: float = 2.0,
         takeover_after_s: float = 0.5,
     ) -> None:
         if not (math.isfinite(max_age) and max_age > 0.0):
