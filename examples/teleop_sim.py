@@ -26,7 +26,8 @@ world = MujocoWorld(scenario.obstacles, control_dt=settings.dt, table=Table())
 world.reset(np.array(scenario.robot.q0))
 controller = TeleopController(robot, settings, (*scenario.obstacles, table_obstacle(Table())))
 
-# The link: two UDP sockets on loopback; the slave replies to whoever sent the newest valid sample.
+# The link: two UDP sockets on loopback; the ends open a session (a handshake inside their polls), and
+# the slave then answers the master of its session only.
 slave_end = UdpLink.slave_end()
 master_end = UdpLink.master_end(slave_end.address)
 

@@ -184,6 +184,25 @@ def test_forged_timestamps_are_refused_in_both_age_modes(mode, shift, reason):
         assert len(got) == 1 and got[0].position[0] == pytest.approx(0.06)
 
 
+def test_a_resent_hello_and_its_second_welcome_are_no_rejections():
+    """A HELLO resent before its WELCOME arrived (a slow slave) is answered with the same WELCOME; the
+    copies that land after the session opened are handshake packets at both ends, not rejections."""
+    clock = FakeClock()
+    slave = UdpLink.slave_end(key=KEY, clock=clock, max_age=0.2)
+    master = UdpLink.master_end(slave.address, key=KEY, clock=clock, max_age=0.2)
+    with slave, master:
+        master.poll()  # HELLO
+        clock.t += 0.06  # past the HELLO interval
+        master.poll()  # no answer yet: HELLO again, the same nonce
+        drain(slave)  # both answered, with the same WELCOME
+        drain(master)
+        assert master.session is not None
+        assert exchange(master, slave, clock, 5) == 5
+        assert slave.counters.handshake_packets == 2 and master.counters.handshake_packets == 2
+        assert slave.counters.rejected_total == 0 and master.counters.rejected_total == 0
+        assert slave.counters.sessions == 1 and master.counters.sessions == 1
+
+
 def test_a_forged_sequence_number_from_another_address_never_reaches_the_slave(raw):
     """The issue's lock-out: without a key, one forged datagram with sequence 2·10⁹ from another host.
     The slave's socket is pinned to its master, so the kernel drops it; the master keeps control and

@@ -387,7 +387,7 @@ class LinkEndpoint:
                 return reason
         active, pending, nonce = self.session, self.pending, self._hello.nonce
         if active is not None and (active.master_nonce == nonce).all():
-            return RejectReason.DUPLICATE  # a late copy of the HELLO that opened the current session
+            return _HANDSHAKE  # a late resend of the HELLO that opened this session: nothing to do
         if active is not None and now - active.last_valid <= self.takeover_after_s:
             if source != active.peer or not self.addressed:
                 return RejectReason.BUSY  # another master (or, without addresses, maybe another)
@@ -415,7 +415,11 @@ class LinkEndpoint:
         if reason is not None:
             return reason
         nonce = self._attempt_nonce
-        if self.session is not None or nonce is None or not (welcome.master_nonce == nonce).all():
+        session = self.session
+        if session is not None and (welcome.master_nonce == session.master_nonce).all():
+            if (welcome.slave_nonce == session.slave_nonce).all():
+                return _HANDSHAKE  # the same answer to a resent HELLO: this session already
+        if session is not None or nonce is None or not (welcome.master_nonce == nonce).all():
             return RejectReason.UNEXPECTED
         if self.age_check is AgeCheck.SAME_HOST:
             reason = self._age_reason(now - header.t_send)
