@@ -131,10 +131,10 @@ class ImpairedLink:
             self.link.send_bytes(data)
             self.impairment.released += 1
             return True
-        now = self.link.clock()
         encoded = self.link.encode(msg)
         if encoded is None:
             return False
+        now = self.link.clock()  # after the stamp: the packet is never released before t_send + d
         data = bytes(encoded)
         self.impairment.offered += 1
         lost = self._rng.random() < self.config.loss
