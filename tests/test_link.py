@@ -269,9 +269,10 @@ def test_poll_returns_only_the_newest_valid_message_of_a_burst():
         assert report["rejected"]["old"] == 1 and report["accepted"] == 5
 
 
-def test_a_poll_stops_reading_when_its_time_budget_is_spent():
-    """A budget too small for even one datagram: each poll reads exactly one (the check follows each
-    read), leaves the rest queued for the next polls, and counts the stop; nothing is lost."""
+def test_a_poll_stops_at_refused_datagrams_once_its_budget_is_spent_but_drains_valid_ones():
+    """A budget too small for even one datagram: a poll stops at each refused datagram (the check
+    follows it), leaving the rest queued for the next polls, and counts the stop; a backlog of valid
+    packets is still drained in one poll, its newest returned. Nothing is lost."""
     clock = FakeClock()
     slave = UdpLink.slave_end(clock=clock, receive_budget_s=1e-12)
     master = UdpLink.master_end(slave.address, clock=clock)
@@ -281,10 +282,19 @@ def test_a_poll_stops_reading_when_its_time_budget_is_spent():
         for i in range(10):
             master.send(sample(i))
         time.sleep(0.02)
-        for n in range(1, 11):
-            assert slave.poll() is not None and slave.counters.received == base + n
-        assert slave.counters.budget_stops - stops == 10 and slave.counters.accepted == 10
-        assert slave.last_header.seq == 9 and slave.counters.lost == 0
+        assert slave.poll() is not None and slave.counters.received == base + 10
+        assert slave.last_header.seq == 9 and slave.counters.budget_stops == stops
+        junk = bytearray(master.encode(sample(10)))
+        struct.pack_into("<Q", junk, 8, 12345)  # another session's id
+        for _ in range(5):
+            master.send_bytes(junk)
+        master.send(sample(11))
+        time.sleep(0.02)
+        for n in range(1, 6):
+            assert slave.poll() is None and slave.counters.received == base + 10 + n
+        assert slave.counters.budget_stops - stops == 5
+        assert slave.poll() is not None and slave.last_header.seq == 11  # the valid one after the junk
+        assert slave.counters.rejected[RejectReason.SESSION] == 5 and slave.counters.lost == 1
 
 
 # ---------------------------------------------------------------- sequence numbers, age, keys

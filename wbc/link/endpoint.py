@@ -15,10 +15,12 @@ protocol on top, the same for every transport:
   HELLO again: a restarted slave, which knows no session, is back as soon as it answers.
   ``counters.sessions`` counts the sessions this end has opened, so a caller can tell that its peer
   changed.
-- **Receiving**. ``poll`` reads at most ``max_drain`` datagrams, and stops early once it has spent
-  ``receive_budget_s`` (what is left waits for the next poll, or overflows the socket's buffer), so
-  that receiving is a bounded slice of a control cycle whatever arrives; it returns only the newest
-  valid data message (MASTER on the slave, FEEDBACK on the master); CONTROL messages are kept for
+- **Receiving**. ``poll`` reads at most ``max_drain`` datagrams, and stops at the first refused one
+  after it has spent ``receive_budget_s`` (what is left waits for the next poll, or overflows the
+  socket's buffer), so that junk costs a bounded slice of a control cycle whatever arrives, while a
+  backlog of the session's own packets is drained at once (its newest is the one that matters); it
+  returns only the newest valid data message (MASTER on the slave, FEEDBACK on the master); CONTROL
+  messages are kept for
   :meth:`take_control`. Each datagram is either accepted (then perhaps superseded), a handshake
   packet, or rejected and counted under a :class:`RejectReason`, the cheap checks first so that junk
   costs little: the size of a header, the sender's address (before any decoding), the session id
@@ -344,9 +346,9 @@ class LinkEndpoint:
                 counters.handshake_packets += 1
             else:
                 counters.rejected[outcome] += 1
-            if elapsed() > stop:
-                counters.budget_stops += 1
-                break
+                if elapsed() > stop:  # junk ends the poll once the budget is spent; the session's
+                    counters.budget_stops += 1  # own packets (a backlog after a stall) never do
+                    break
         return self._latest if got else None
 
     # ------------------------------------------------------------------ sessions
