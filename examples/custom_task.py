@@ -2,8 +2,9 @@
 
 A task is a residual e(q) that the solver drives to zero, plus its Jacobian J = ∂e/∂q. Subclass
 ``tasks.Task``, pass its dimension and cost to ``super().__init__``, implement ``compute_error`` and
-``compute_jacobian``, and resolve any frame name in ``bind``. That is all the solver needs: it
-weighs the task as ½‖W(J Δq + α e)‖² next to the built-in ones.
+``compute_jacobian``, and resolve any frame name in ``bind``. That is all the solver needs: the
+compiled solver (``NativeIK``, the one the controller runs) evaluates the task in Python once per
+solve and weighs it as ½‖W(J Δq + α e)‖² in the same QP as the built-in ones, which it computes in C++.
 
 Here: the tool's z axis z_t (third column of its rotation) should equal −z (down):
 
@@ -25,7 +26,7 @@ from robots.a2085 import HOME
 from robots.configuration import Configuration
 from robots.model import load_robot
 from tasks import ConfigurationLimit, DampingTask, PositionTask, PostureTask, Task, VelocityLimit
-from wbc.ik.differential import DifferentialIK
+from wbc.ik.native import NativeIK
 
 DOWN = np.array([0.0, 0.0, -1.0])
 
@@ -67,7 +68,7 @@ def run(with_axis_task: bool, seconds: float = 4.0, dt: float = 1e-3) -> tuple[f
     tasks: list[Task] = [tip, PostureTask(1e-2, target=HOME), DampingTask(1e-6)]
     if with_axis_task:
         tasks.append(ToolAxisTask(robot.tool_frame, DOWN, cost=1.0))
-    ik = DifferentialIK(config, tasks, [VelocityLimit(robot.limits), ConfigurationLimit(robot.limits)])
+    ik = NativeIK(config, tasks, [VelocityLimit(robot.limits), ConfigurationLimit(robot.limits)])
     corners = start + np.array([[0, 0, 0], [0.05, 0, 0], [0.05, 0.05, 0], [0, 0.05, 0]])
     worst_tilt = worst_error = 0.0
     tool = robot.frame_id(robot.tool_frame)

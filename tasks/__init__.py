@@ -1,7 +1,7 @@
 """IK tasks and limits (mink/pink style): each reads a :class:`robots.configuration.Configuration`.
 
 Tasks give a quadratic objective (:meth:`Task.compute_qp_objective`); limits give velocity boxes
-(``velocity_bounds``) or inequality rows (:class:`CollisionAvoidance`). ``wbc.ik.differential.DifferentialIK``
+(``velocity_bounds``) or inequality rows (:class:`CollisionAvoidance`). ``wbc.ik.native.NativeIK``
 puts them into one QP per control cycle.
 """
 

@@ -229,6 +229,22 @@ class CollisionAvoidance:
     def n_pairs(self) -> int:
         return len(self.pairs)
 
+    @property
+    def pair_masks(self) -> np.ndarray:
+        """(2, pairs, nv), read-only: 1 where joint j moves the first (row 0) or second (row 1) geom of a
+        pair, 0 elsewhere — the columns a pair's damper row may use."""
+        view = self._masks.view()
+        view.setflags(write=False)
+        return view
+
+    @property
+    def approach_bounds(self) -> np.ndarray:
+        """(pairs, nv), read-only: the motion bound of the culling, Σ R_j over the joints moving either
+        geom of a pair (m/rad): a joint step Δq closes the pair by at most ``approach_bounds @ |Δq|``."""
+        view = self._approach.view()
+        view.setflags(write=False)
+        return view
+
     def update_placements(self, configuration: Configuration) -> None:
         """Place every geom for the configuration's current kinematics (no forward kinematics rerun)."""
         pin.updateGeometryPlacements(

@@ -68,6 +68,20 @@ class _FrameTaskBase(Task):
     def frame_id(self) -> int:
         return self._frame_id
 
+    @property
+    def has_target(self) -> bool:
+        return self._has_target
+
+    @property
+    def target_buffers(self) -> tuple[np.ndarray, np.ndarray]:
+        """Read-only views of the target p* (3,) and R*ᵀ (3 × 3, row-major): the arrays every
+        ``set_target`` refills in place, so a compiled solver binds them once and reads the current
+        target at each solve."""
+        views = self._target_position.view(), self._target_rotation_t.view()
+        for view in views:
+            view.setflags(write=False)
+        return views
+
     def _prepare(self, configuration: Configuration) -> None:
         """Bind to the configuration's model and data on first use; fail if no target was set."""
         if self._model is not configuration.model:
@@ -128,11 +142,7 @@ class FrameTask(_FrameTaskBase):
             [check_cost(position_cost, 3, "FrameTask.position_cost"),
              check_cost(orientation_cost, 3, "FrameTask.orientation_cost")]
         )  # fmt: skip
-        # S = diag(w_p I, w_R Jlog3(E)ᵀ) maps [ṗ; ω] to the weighted error rate; its first block is fixed.
-        self._S = np.zeros((6, 6))
-        self._row_scale = np.empty(6)
         super().__init__(frame, 6, cost, gain, lm_damping)
-        self._F = np.empty((3, 3))
 
     def set_target(self, position: np.ndarray, rotation: np.ndarray) -> None:
         """Target position (3,) in m and rotation (3×3) in the base frame; ValueError (target unchanged)
@@ -140,14 +150,6 @@ class FrameTask(_FrameTaskBase):
         position = check_vector(position, 3, "FrameTask target position")
         rotation = check_rotation(rotation, "FrameTask target rotation")
         self._store_target(position, rotation)
-
-    def _set_cost(self, cost: np.ndarray) -> None:
-        super()._set_cost(cost)
-        self._S[:3, :3] = np.diag(cost[:3])
-        self._orientation_weights = cost[3:, None].copy()
-        # b = α w ∘ e with e_R = log3(E) = −log3(Eᵀ): the fast path evaluates log3(Eᵀ), flipped here.
-        self._row_scale[:3] = self._weighted_gain[:3]
-        self._row_scale[3:] = -self._weighted_gain[3:]
 
     def compute_error(self, configuration: Configuration) -> np.ndarray:
         self._prepare(configuration)
@@ -161,20 +163,6 @@ class FrameTask(_FrameTaskBase):
         J = self._frame_jacobian(configuration)
         J[3:] = pin.Jlog3(self._rotation_view @ self._target_rotation_t).T @ J[3:]
         return J
-
-    def fill_weighted_rows(self, configuration: Configuration, A: np.ndarray, b: np.ndarray) -> float:
-        """A = S J with S = diag(w_p I, w_R Jlog3(E)ᵀ), b = α w ∘ e, E = R R*ᵀ (preallocated, in place).
-
-        Uses Eᵀ = R* Rᵀ: Jlog3(Eᵀ) = Jlog3(E)ᵀ and log3(Eᵀ) = −log3(E), which saves two transposes."""
-        self._prepare(configuration)
-        F, S = self._F, self._S
-        np.dot(self._target_rotation_t.T, self._rotation_view.T, out=F)
-        np.multiply(pin.Jlog3(F), self._orientation_weights, out=S[3:, 3:])
-        np.dot(S, self._frame_jacobian(configuration), out=A)
-        np.subtract(self._position_view, self._target_position, out=b[:3])
-        b[3:] = pin.log3(F)
-        np.multiply(b, self._row_scale, out=b)
-        return self._lm_damping * float(b.dot(b)) if self._lm_damping else 0.0
 
 
 class PositionTask(_FrameTaskBase):

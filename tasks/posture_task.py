@@ -24,13 +24,11 @@ class _JointSpaceTask(Task):
         super().__init__(dim, cost, gain, lm_damping)
         self._cost_spec = cost
         self._model: pin.Model | None = None
-        self._weight_matrix = np.empty((0, 0))
 
     def bind(self, model: pin.Model) -> None:
         """Size the cost to the model's nv; ValueError if a per-joint cost has the wrong length."""
         self.dim = model.nv
         self._set_cost(check_cost(self._cost_spec, model.nv, f"{type(self).__name__}.cost"))
-        self._weight_matrix = np.diag(self._cost)
         self._model = model
 
     @Task.cost.setter
@@ -63,7 +61,6 @@ class PostureTask(_JointSpaceTask):
         super().__init__(cost, gain, lm_damping)
         self._target: np.ndarray | None = None  # written in place once sized (a compiled solver reads it)
         self._has_target = False
-        self._vector_space = False
         if target is not None:
             self.set_target(target)
 
@@ -78,6 +75,21 @@ class PostureTask(_JointSpaceTask):
             self._target = q.copy()
         self._has_target = True
 
+    @property
+    def has_target(self) -> bool:
+        return self._has_target
+
+    @property
+    def target_buffer(self) -> np.ndarray:
+        """A read-only view of the target q* (nq,) once the task is bound to a model (``bind``): the array
+        every later ``set_target`` refills in place, so a compiled solver binds it once and reads the
+        current target at each solve."""
+        if self._model is None or self._target is None:
+            raise ValueError("PostureTask.target_buffer: bind the task to a model first")
+        view = self._target.view()
+        view.setflags(write=False)
+        return view
+
     def set_target_from_configuration(self, configuration: Configuration) -> None:
         """Target the posture of ``configuration``."""
         self._prepare(configuration)
@@ -91,25 +103,12 @@ class PostureTask(_JointSpaceTask):
             )
         if self._target is None:
             self._target = np.zeros(model.nq)
-        # On vector-space joints (revolute with limits, prismatic: nq = nv each) q ⊖ q* is q − q*.
-        self._vector_space = all(joint.nq == joint.nv for joint in model.joints)
 
     def compute_error(self, configuration: Configuration) -> np.ndarray:
         self._prepare(configuration)
         if not self._has_target:
             raise ValueError("PostureTask: no target set; call set_target first")
         return pin.difference(configuration.model, self._target, configuration.q)
-
-    def fill_weighted_rows(self, configuration: Configuration, A: np.ndarray, b: np.ndarray) -> float:
-        """A = diag(w), b = α w ∘ (q ⊖ q*), μ = λ‖b‖² (in place)."""
-        self._prepare(configuration)
-        if self._vector_space and self._has_target:
-            np.subtract(configuration.q, self._target, out=b)
-            np.multiply(b, self._weighted_gain, out=b)
-        else:
-            np.multiply(self.compute_error(configuration), self._weighted_gain, out=b)
-        A[:] = self._weight_matrix
-        return self._lm_damping * float(b.dot(b)) if self._lm_damping else 0.0
 
 
 class DampingTask(_JointSpaceTask):
@@ -121,10 +120,3 @@ class DampingTask(_JointSpaceTask):
     def compute_error(self, configuration: Configuration) -> np.ndarray:
         self._prepare(configuration)
         return np.zeros(configuration.model.nv)
-
-    def fill_weighted_rows(self, configuration: Configuration, A: np.ndarray, b: np.ndarray) -> float:
-        """A = diag(w), b = 0, μ = 0."""
-        self._prepare(configuration)
-        A[:] = self._weight_matrix
-        b.fill(0.0)
-        return 0.0

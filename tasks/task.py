@@ -15,15 +15,18 @@ chattering at its velocity limits near the stretched-out singularity, while a re
 
 Writing your own task: subclass :class:`Task`, set ``dim`` through ``super().__init__``, and
 implement :meth:`Task.compute_error` and :meth:`Task.compute_jacobian`; bind frame names to the
-model in :meth:`Task.bind` if you need them. :meth:`Task.compute_qp_objective` then works
-unchanged; override :meth:`Task.fill_weighted_rows` only to make the per-cycle path faster.
-See ``examples/custom_task.py``.
+model in :meth:`Task.bind` if you need them. The solver (:class:`wbc.ik.native.NativeIK`) then
+stacks the task's rows, :meth:`Task.fill_weighted_rows`, with those of the built-in tasks in its one
+compiled QP, once per solve; override :meth:`Task.fill_weighted_rows` only to write the same rows
+faster. See ``examples/custom_task.py``.
+
+Every change of a task's cost, gain or damping moves its own :attr:`Task.revision`, so a solver that
+holds copies of them re-sends that task's only.
 """
 
 from __future__ import annotations
 
 import math
-from typing import ClassVar
 
 import numpy as np
 import pinocchio as pin
@@ -78,18 +81,26 @@ class Task:
     Levenberg–Marquardt damping (see the module docstring).
     """
 
-    #: Bumped by every change of any task's cost, gain or damping, so that a compiled solver holding
-    #: copies of them (:class:`wbc.ik.native.NativeIK`) knows when to read them again.
-    revision: ClassVar[int] = 0
-
     def __init__(
         self, dim: int, cost: float | np.ndarray, gain: float = 1.0, lm_damping: float = 0.0
     ) -> None:
         self.dim = dim
+        self._revision = 0
         self._gain = 1.0
         self._cost = check_cost(cost, dim, f"{type(self).__name__}.cost")
         self.gain = gain
         self.lm_damping = lm_damping
+
+    @property
+    def revision(self) -> int:
+        """A counter this task bumps at every change of its cost, gain or damping (read-only), so that a
+        solver holding copies of them (:class:`wbc.ik.native.NativeIK`) knows when to read them again."""
+        return self._revision
+
+    @property
+    def has_target(self) -> bool:
+        """Whether the task can be evaluated: True unless it needs a target and none was set yet."""
+        return True
 
     @property
     def cost(self) -> np.ndarray:
@@ -115,7 +126,7 @@ class Task:
         """Store a checked cost vector and the per-component product α w used by the fast paths."""
         self._cost = cost
         self._weighted_gain = cost * self._gain
-        Task.revision += 1
+        self._revision += 1
 
     @property
     def lm_damping(self) -> float:
@@ -124,7 +135,7 @@ class Task:
     @lm_damping.setter
     def lm_damping(self, value: float) -> None:
         self._lm_damping = check_non_negative(value, f"{type(self).__name__}.lm_damping")
-        Task.revision += 1
+        self._revision += 1
 
     def bind(self, model: pin.Model) -> None:
         """Resolve names (frames, joints) against ``model``; ValueError if one is unknown.

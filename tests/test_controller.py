@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from oracle_ik import OracleIK
 
 from robots import a2085
 from robots.interfaces import BUTTON_CLUTCH, ArmState, MasterSample
@@ -108,12 +109,15 @@ def test_watchdog_hold_needs_a_fresh_clutch_press(robot):
     assert out.engaged
 
 
-def test_both_ik_backends_drive_the_controller_alike(robot):
-    """The compiled kernel and the Python path, each inside the whole cycle (with self-collision), give
-    the same IK references and torques over a second of a moving master."""
+def test_the_compiled_ik_drives_the_controller_like_the_oracle(robot):
+    """The compiled IK and its numpy oracle, each inside the whole cycle (with self-collision), give the
+    same IK references and torques over a second of a moving master."""
     runs = []
-    for backend in ("native", "python"):
-        controller = TeleopController(robot, ControllerSettings(ik_backend=backend))
+    for oracle in (False, True):
+        controller = TeleopController(robot, ControllerSettings())
+        if oracle:
+            ik = controller.ik
+            controller.ik = OracleIK(controller.reference, ik.tasks, ik.limits, ik.collision)
         state = _state(a2085.HOME)
         controller.reset(state)
         references, torques = [], []
@@ -122,12 +126,18 @@ def test_both_ik_backends_drive_the_controller_alike(robot):
             references.append(controller.reference.q.copy())
             torques.append(out.command.tau.copy())
         runs.append((np.array(references), np.array(torques)))
-    (q_native, tau_native), (q_python, tau_python) = runs
+    (q_native, tau_native), (q_oracle, tau_oracle) = runs
     assert np.ptp(q_native, axis=0).max() > 0.01  # it moved
-    np.testing.assert_allclose(q_native, q_python, atol=1e-9)
-    np.testing.assert_allclose(tau_native, tau_python, atol=1e-6)
+    np.testing.assert_allclose(q_native, q_oracle, atol=1e-9)
+    np.testing.assert_allclose(tau_native, tau_oracle, atol=1e-6)
 
 
-def test_unknown_ik_backend_is_a_clear_error():
-    with pytest.raises(ValueError, match="ik_backend must be native or python"):
+def test_the_python_ik_backend_is_refused_with_the_reason():
+    """ik_backend is no longer a choice: "native" is accepted (old scenarios), "python" is refused in one
+    line saying why, anything else names the one value."""
+    assert ControllerSettings(ik_backend="native").ik_backend == "native"
+    with pytest.raises(ValueError, match="custom tasks now run on the compiled solver") as refused:
+        ControllerSettings(ik_backend="python")
+    assert "\n" not in str(refused.value)
+    with pytest.raises(ValueError, match="ik_backend must be native, got 'fortran'"):
         ControllerSettings(ik_backend="fortran")

@@ -1,6 +1,7 @@
-"""The QP differential IK: optimality (KKT) and feasibility of its solution, agreement of the fast
-and generic QP paths, convergence to the study's closed-form IK on the planar arm, no chatter at
-unreachable targets and singular poses, safe fallbacks and clear errors on bad input."""
+"""The QP differential IK: optimality (KKT) and feasibility of its solution, agreement with an
+unrelated QP solver, convergence to the study's closed-form IK on the planar arm, no chatter at
+unreachable targets and singular poses, safe fallbacks and clear errors on bad input. Asserted of the
+compiled solver and of its test oracle (tests/oracle_ik.py) alike."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 import scipy.optimize
+from oracle_ik import OracleIK
 
 from robots.a2085 import HOME
 from robots.configuration import Configuration
@@ -28,21 +30,21 @@ from tasks import (
     Task,
     VelocityLimit,
 )
-from wbc.ik.differential import DifferentialIK, IKStatus
+from wbc.ik.differential import IKStatus
 from wbc.ik.native import NativeIK
 
 ROBOT = load_robot("a2085")
 EE = "end_effector"
 DT = 1e-3
 BOX = Obstacle("box", "box", pos=np.array([0.45, -0.1, 0.02]), size=np.array([0.2, 0.3, 0.1]))
-#: Both implementations of the QP: the Python path and the compiled kernel (tests/test_native_ik.py
-#: holds them equal; the properties below are asserted of each).
-SOLVERS = pytest.mark.parametrize("solver", [DifferentialIK, NativeIK], ids=["python", "native"])
+#: Both implementations of the QP: the oracle and the compiled kernel (tests/test_native_ik.py holds
+#: them equal; the properties below are asserted of each).
+SOLVERS = pytest.mark.parametrize("solver", [OracleIK, NativeIK], ids=["oracle", "native"])
 #: A joint velocity sign reversal: v_i(k)·v_i(k−1) < 0 with both |v_i| above this (rad/s).
 REVERSAL_THRESHOLD = 1e-3
 
 
-def make_solver(q0=HOME, collision=None, qp_solver=None, lm_damping=1.0, accel=False, solver=DifferentialIK):
+def make_solver(q0=HOME, collision=None, qp_solver=None, lm_damping=1.0, accel=False, solver=NativeIK):
     config = Configuration(ROBOT, q0)
     frame = FrameTask(EE, 1.0, 1.0, lm_damping=lm_damping)
     frame.set_target_from_configuration(config)
@@ -114,15 +116,16 @@ def test_solution_satisfies_kkt_and_constraints(solver) -> None:
 
 
 @pytest.mark.parametrize(("generic", "accel"), [("proxqp", False), ("daqp", False), ("daqp", True)])
-def test_fast_and_generic_paths_agree(generic, accel) -> None:
-    """Same q̇ to 1e-6 rad/s over a run with velocity and position limits (and acceleration limits for
-    daqp) and collision rows, stepping the fast path's configuration from a pose where the wrist
-    penetrates the box. (qpsolvers' proxqp cannot set eps_primal_inf and calls some thin feasible
-    acceleration-limited steps infeasible, so it is compared without them.)"""
+def test_compiled_solver_agrees_with_a_generic_qp_solver(generic, accel) -> None:
+    """The compiled solver and the oracle's matrices through qpsolvers: the same q̇ to 1e-6 rad/s over a
+    run with velocity and position limits (and acceleration limits for daqp) and collision rows,
+    stepping the compiled solver's configuration from a pose where the wrist penetrates the box.
+    (qpsolvers' proxqp cannot set eps_primal_inf and calls some thin feasible acceleration-limited
+    steps infeasible, so it is compared without them.)"""
     q0 = np.array([0.35, 1.0, 2.3, 2.1, -1.3, 0.4])
     config, frame_fast, fast = make_solver(q0, CollisionAvoidance(ROBOT, [BOX]), accel=accel)
     _, frame_generic, other = make_solver(
-        q0, CollisionAvoidance(ROBOT, [BOX]), qp_solver=generic, accel=accel
+        q0, CollisionAvoidance(ROBOT, [BOX]), qp_solver=generic, accel=accel, solver=OracleIK
     )
     start = ee_pose(q0)
     rows_seen = 0
@@ -140,7 +143,7 @@ def test_fast_and_generic_paths_agree(generic, accel) -> None:
 
 def test_unknown_generic_solver_is_rejected() -> None:
     with pytest.raises(ValueError, match="unknown qp_solver 'nosuch'"):
-        make_solver(qp_solver="nosuch")
+        make_solver(qp_solver="nosuch", solver=OracleIK)
 
 
 # ------------------------------------------------------------------------------------- planar arm
@@ -166,7 +169,7 @@ def test_planar_arm_converges_to_the_closed_form_branch(target, elbow) -> None:
     config = Configuration(robot, seed)
     task = PositionTask("tip", [1.0, 1.0, 0.0], lm_damping=1.0)
     task.set_target([target[0], target[1], 0.0])
-    ik = DifferentialIK(config, [task], [VelocityLimit(robot.limits)], regularization=1e-12)
+    ik = NativeIK(config, [task], [VelocityLimit(robot.limits)], regularization=1e-12)
     for _ in range(3000):
         result = ik.solve(config, 0.01)
         assert result.ok
@@ -180,7 +183,7 @@ def test_planar_arm_converges_to_the_closed_form_branch(target, elbow) -> None:
 # ------------------------------------------------------------------------------------- chatter
 
 
-def run(q0, target_of, steps, lm_damping=1.0, solver=DifferentialIK):
+def run(q0, target_of, steps, lm_damping=1.0, solver=NativeIK):
     config, frame, ik = make_solver(q0, lm_damping=lm_damping, solver=solver)
     velocities = np.empty((steps, 6))
     for k in range(steps):
@@ -275,7 +278,7 @@ def test_infeasible_collision_row_stops_the_arm_and_recovers(qp_solver) -> None:
     if qp_solver == "native":
         ik = NativeIK(config, [frame], limits, avoidance)
     else:
-        ik = DifferentialIK(config, [frame], limits, avoidance, qp_solver=qp_solver)
+        ik = OracleIK(config, [frame], limits, avoidance, qp_solver=qp_solver)
     ik.reset(np.full(6, 0.1))
     result = ik.solve(config, DT)
     assert result.status in (IKStatus.INFEASIBLE, IKStatus.SOLVER_FAILED)
@@ -301,12 +304,13 @@ class NaNTask(Task):
         return np.eye(1, configuration.model.nv)
 
 
-def test_non_finite_task_gives_zero_velocity_then_recovers() -> None:
+@SOLVERS
+def test_non_finite_task_gives_zero_velocity_then_recovers(solver) -> None:
     config = Configuration(ROBOT, HOME)
     frame = FrameTask(EE, 1.0, 1.0)
     frame.set_target(ee_pose(HOME).translation + [0.05, 0, 0], ee_pose(HOME).rotation)
     broken = NaNTask()
-    ik = DifferentialIK(config, [frame, broken], [VelocityLimit(ROBOT.limits)])
+    ik = solver(config, [frame, broken], [VelocityLimit(ROBOT.limits)])
     broken.broken = True
     result = ik.solve(config, DT)
     assert result.status is IKStatus.NON_FINITE

@@ -28,7 +28,7 @@ from robots.a2085 import HOME, JOINT_NAMES, URDF_PATH
 from robots.configuration import Configuration
 from robots.model import load_robot
 from tasks import ConfigurationLimit, FrameTask, PostureTask, VelocityLimit
-from wbc.ik.differential import DifferentialIK
+from wbc.ik.native import NativeIK
 
 ROBOT = load_robot("a2085")
 EE = "end_effector"
@@ -85,7 +85,7 @@ def ours(q: np.ndarray, lm_damping: float, matched_limits: bool):
         if matched_limits
         else ConfigurationLimit(ROBOT.limits)
     )
-    ik = DifferentialIK(
+    ik = NativeIK(
         config, [frame, PostureTask(POSTURE_COST, target=HOME)], [VelocityLimit(ROBOT.limits), limit],
         regularization=REGULARIZATION,
     )  # fmt: skip

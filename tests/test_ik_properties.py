@@ -12,6 +12,7 @@ import pinocchio as pin
 import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
+from oracle_ik import AGREEMENT, OracleIK
 
 from robots.a2085 import HOME
 from robots.configuration import Configuration
@@ -28,8 +29,8 @@ from tasks import (
     VelocityLimit,
 )
 from tasks.collision import LOOKAHEAD_TOLERANCE
-from wbc.ik.differential import DifferentialIK, IKStatus
-from wbc.ik.native import AGREEMENT, NativeIK
+from wbc.ik.differential import IKStatus
+from wbc.ik.native import NativeIK
 
 ROBOT = load_robot("a2085")
 MODEL = ROBOT.model
@@ -111,7 +112,7 @@ segments = st.lists(
 CORNER_TURNING_IN = [("reachable", 96, 153, False), ("reachable", 1, 169, False)]
 
 
-@pytest.mark.parametrize("solver", [DifferentialIK, NativeIK], ids=["python", "native"])
+@pytest.mark.parametrize("solver", [OracleIK, NativeIK], ids=["oracle", "native"])
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(stream=segments, acceleration=st.booleans())
 @example(stream=CORNER_TURNING_IN, acceleration=False)
@@ -151,10 +152,10 @@ def test_random_target_streams_respect_every_limit(solver, stream, acceleration)
 
 
 def lockstep(stream):
-    """The Python and the native solver on the same problem, stepped together along ``stream`` (both
-    integrate the Python step): yields (python result, native result, q after the step)."""
+    """The oracle and the native solver on the same problem, stepped together along ``stream`` (both
+    integrate the oracle's step): yields (oracle result, native result, q after the step)."""
     solvers, configs, frames = [], [], []
-    for solver in (DifferentialIK, NativeIK):
+    for solver in (OracleIK, NativeIK):
         config = Configuration(ROBOT, HOME)
         frame = FrameTask("end_effector", 1.0, 1.0)
         frame.set_target_from_configuration(config)
@@ -169,10 +170,10 @@ def lockstep(stream):
         for k in range(steps):
             for frame in frames:
                 frame.set_target_transform(pin.SE3.Interpolate(start, goal, (k + 1) / steps))
-            python, native = (ik.solve(config, DT) for ik, config in zip(solvers, configs, strict=True))
+            oracle, native = (ik.solve(config, DT) for ik, config in zip(solvers, configs, strict=True))
             for config in configs:
-                config.integrate_inplace(python.v, DT)
-            yield python, native, configs[0].q
+                config.integrate_inplace(oracle.v, DT)
+            yield oracle, native, configs[0].q
         start = goal
 
 
@@ -180,11 +181,11 @@ def test_the_lookahead_check_catches_a_corner_turning_in() -> None:
     """On CORNER_TURNING_IN both solvers, in lockstep, add a look-ahead row on the same step, agree on
     every step, and keep the clearance; the one-witness-point rows alone let the corner 0.05 mm in."""
     worst, lookahead_steps = np.inf, 0
-    for python, native, q in lockstep(CORNER_TURNING_IN):
-        assert python.ok and native.ok
-        np.testing.assert_allclose(native.v, python.v, atol=AGREEMENT)
-        assert native.info.lookahead_rows == python.info.lookahead_rows
-        lookahead_steps += python.info.lookahead_rows > 0
+    for oracle, native, q in lockstep(CORNER_TURNING_IN):
+        assert oracle.ok and native.ok
+        np.testing.assert_allclose(native.v, oracle.v, atol=AGREEMENT)
+        assert native.info.lookahead_rows == oracle.info.lookahead_rows
+        lookahead_steps += oracle.info.lookahead_rows > 0
         worst = min(worst, CLEARANCE.minimum(q))
     assert lookahead_steps > 0
     assert worst >= DEFAULT_SAFETY_DISTANCE - LOOKAHEAD_TOLERANCE
@@ -193,16 +194,16 @@ def test_the_lookahead_check_catches_a_corner_turning_in() -> None:
 def test_a_step_the_lookahead_cannot_repair_is_refused(monkeypatch) -> None:
     """With no repair rounds allowed, both solvers refuse the corner's step alike (v = 0, naming the
     pair) instead of returning it, and the clearance holds all the same."""
-    monkeypatch.setattr("wbc.ik.differential.LOOKAHEAD_ROUNDS", 0)
+    monkeypatch.setattr("oracle_ik.LOOKAHEAD_ROUNDS", 0)
     monkeypatch.setattr("wbc.ik.native.LOOKAHEAD_ROUNDS", 0)
     worst, refused = np.inf, 0
-    for python, native, q in lockstep(CORNER_TURNING_IN):
-        assert python.status is native.status
-        np.testing.assert_allclose(native.v, python.v, atol=AGREEMENT)
-        if not python.ok:
+    for oracle, native, q in lockstep(CORNER_TURNING_IN):
+        assert oracle.status is native.status
+        np.testing.assert_allclose(native.v, oracle.v, atol=AGREEMENT)
+        if not oracle.ok:
             refused += 1
-            assert python.status is IKStatus.INFEASIBLE and not python.v.any()
-            for result in (python, native):
+            assert oracle.status is IKStatus.INFEASIBLE and not oracle.v.any()
+            for result in (oracle, native):
                 assert "J6_housing_0|obstacle:box under the safety" in result.info.fallback_reason
         worst = min(worst, CLEARANCE.minimum(q))
     assert refused > 0

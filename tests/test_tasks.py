@@ -99,7 +99,7 @@ def test_jacobian_matches_finite_differences(make_task) -> None:
 
 @pytest.mark.parametrize("make_task", TASKS)
 def test_qp_objective_is_weighted_least_squares(make_task) -> None:
-    """H = JᵀW²J + λ‖αWe‖² I and c = α JᵀW² e, and the fast in-place rows equal the generic ones."""
+    """H = JᵀW²J + λ‖αWe‖² I and c = α JᵀW² e."""
     task = make_task()
     task.bind(ROBOT.model)
     random_target(task)
@@ -110,14 +110,6 @@ def test_qp_objective_is_weighted_least_squares(make_task) -> None:
     H, c = task.compute_qp_objective(config)
     np.testing.assert_allclose(H, J.T @ W2 @ J + mu * np.eye(6), atol=1e-12)
     np.testing.assert_allclose(c, task.gain * J.T @ W2 @ e, atol=1e-12)
-
-    A_fast, b_fast = np.empty((task.dim, 6)), np.empty(task.dim)
-    A_generic, b_generic = np.empty((task.dim, 6)), np.empty(task.dim)
-    mu_fast = task.fill_weighted_rows(config, A_fast, b_fast)
-    mu_generic = Task.fill_weighted_rows(task, config, A_generic, b_generic)
-    np.testing.assert_allclose(A_fast, A_generic, atol=1e-12)
-    np.testing.assert_allclose(b_fast, b_generic, atol=1e-12)
-    assert mu_fast == pytest.approx(mu_generic, rel=1e-12)
 
 
 def test_frame_task_error_is_position_and_rotation_vector() -> None:

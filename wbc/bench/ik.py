@@ -11,6 +11,12 @@ Scenarios:
   obstacle constraint; pink/mink are not run);
 - ``unreachable``: the circle shifted 0.6 m out of reach along x.
 
+Libraries: ``wbc`` is ours (:class:`wbc.ik.native.NativeIK`, every task and limit computed in C++);
+``wbc_custom`` is the same problem with the frame task written in Python (:class:`PythonFrameTask`:
+FrameTask's own ``compute_error`` / ``compute_jacobian``, joining the compiled QP through the custom-task
+hook), so its accuracy columns repeat ``wbc``'s and its times are what a 6-D task of one's own costs;
+``placo``, ``pink``, ``mink`` are the peers.
+
 Every library gets the same weights: position cost 1/m, orientation cost 1/rad, dead-beat gain,
 posture cost 1e-3/rad towards HOME, regularisation 1e-12 (placo weights are costs squared), and
 LM damping 1 on the frame task (pink, mink, ours; placo has none). Timed per step (perf_counter_ns):
@@ -42,7 +48,6 @@ from robots.configuration import Configuration
 from robots.model import load_robot
 from robots.obstacles import Obstacle
 from tasks import CollisionAvoidance, ConfigurationLimit, DampingTask, FrameTask, PostureTask, VelocityLimit
-from wbc.ik.differential import DifferentialIK
 from wbc.ik.native import NativeIK
 
 DT = 1e-3
@@ -56,7 +61,7 @@ REVERSAL_THRESHOLD = 1e-3  # rad/s
 #: the 10 mm safety distance pushes the bottom of the circle up by ~6 mm.
 BOX = Obstacle("box", "box", pos=np.array([0.5, -0.1, -0.04]), size=np.array([0.3, 0.4, 0.1]))
 SCENARIOS = ("circle", "circle_collision", "unreachable")
-LIBRARIES = ("wbc", "wbc_python", "placo", "pink", "mink")
+LIBRARIES = ("wbc", "wbc_custom", "placo", "pink", "mink")
 
 ROBOT = load_robot("a2085")
 EE_ID = ROBOT.frame_id(EE)
@@ -104,19 +109,25 @@ class Targets:
             self.homogeneous.append(M)
 
 
+class PythonFrameTask(FrameTask):
+    """FrameTask's equations evaluated in Python: any subclass of a built-in task runs through the
+    custom-task hook (``fill_weighted_rows`` from ``compute_error`` and ``compute_jacobian``, which read
+    the configuration's kinematics), so this is a task of one's own with a known answer."""
+
+
 # ------------------------------------------------------------------------------------------ runners
 # Each runner builds its solver once and returns step(k) -> q after step k (timed by the caller).
 
 
 def wbc_runner(
-    targets: Targets, collision: bool, solver: type[NativeIK] | type[DifferentialIK] = NativeIK
+    targets: Targets, collision: bool, frame_task: type[FrameTask] = FrameTask
 ) -> tuple[Callable[[int], np.ndarray], dict]:
-    """Ours: the compiled kernel (``wbc``) or, with ``solver=DifferentialIK``, the Python path."""
+    """Ours, with the built-in frame task (``wbc``) or ``frame_task=PythonFrameTask`` (``wbc_custom``)."""
     config = Configuration(ROBOT, HOME)
-    frame = FrameTask(EE, 1.0, 1.0, lm_damping=LM_DAMPING)
+    frame = frame_task(EE, 1.0, 1.0, lm_damping=LM_DAMPING)
     frame.set_target_from_configuration(config)
     avoidance = CollisionAvoidance(ROBOT, [BOX]) if collision else None
-    ik = solver(
+    ik = NativeIK(
         config, [frame, PostureTask(POSTURE_COST, target=HOME), DampingTask(1e-6)],
         [VelocityLimit(ROBOT.limits), ConfigurationLimit(ROBOT.limits)], avoidance,
         regularization=REGULARIZATION,
@@ -243,13 +254,13 @@ def mink_runner(targets: Targets, collision: bool) -> tuple[Callable[[int], np.n
     return step, state
 
 
-def wbc_python_runner(targets: Targets, collision: bool) -> tuple[Callable[[int], np.ndarray], dict]:
-    return wbc_runner(targets, collision, DifferentialIK)
+def wbc_custom_runner(targets: Targets, collision: bool) -> tuple[Callable[[int], np.ndarray], dict]:
+    return wbc_runner(targets, collision, PythonFrameTask)
 
 
 RUNNERS = {
     "wbc": wbc_runner,
-    "wbc_python": wbc_python_runner,
+    "wbc_custom": wbc_custom_runner,
     "placo": placo_runner,
     "pink": pink_runner,
     "mink": mink_runner,
@@ -364,45 +375,39 @@ def floor(steps: int) -> dict[str, float]:
 
 
 def breakdown(steps: int) -> dict[str, float]:
-    """Median µs of the pieces of our step on the circle. Compiled: the kernel call alone
-    (kinematics + rows + QP, no Python around it), NativeIK.solve, with collision too. Python path: the
-    tasks' rows, the limit boxes, the collision rows (self + box), the whole solve without and with
-    collision. Both: the target update (FrameTask.set_target, with its checks) and the integration
-    (Configuration.integrate_inplace)."""
+    """Median µs of the pieces of our step on the circle: the kernel call alone (kinematics + rows + QP,
+    no Python around it), NativeIK.solve, with collision, and with the frame task written in Python
+    (PythonFrameTask through the hook: the Python kinematics, its rows and the same kernel call); of that
+    custom task, its rows alone (``fill_weighted_rows``, kinematics already computed); the target update
+    (FrameTask.set_target, with its checks) and the integration (Configuration.integrate_inplace)."""
     targets = Targets(steps, np.zeros(3))
     config = Configuration(ROBOT, HOME)
     frame = FrameTask(EE, 1.0, 1.0, lm_damping=LM_DAMPING)
+    custom_frame = PythonFrameTask(EE, 1.0, 1.0, lm_damping=LM_DAMPING)
     posture = PostureTask(POSTURE_COST, target=HOME)
     limits = [VelocityLimit(ROBOT.limits), ConfigurationLimit(ROBOT.limits)]
-    avoidance = CollisionAvoidance(ROBOT, [BOX])
-    tasks = [frame, posture]
-    plain = DifferentialIK(config, tasks, limits, regularization=REGULARIZATION)
-    guarded = DifferentialIK(config, tasks, limits, avoidance, regularization=REGULARIZATION)
-    native = NativeIK(config, tasks, limits, regularization=REGULARIZATION)
+    native = NativeIK(config, [frame, posture], limits, regularization=REGULARIZATION)
     native_guarded = NativeIK(
-        config, tasks, limits, CollisionAvoidance(ROBOT, [BOX]), regularization=REGULARIZATION
+        config, [frame, posture], limits, CollisionAvoidance(ROBOT, [BOX]), regularization=REGULARIZATION
     )
+    native_custom = NativeIK(config, [custom_frame, posture], limits, regularization=REGULARIZATION)
     kernel = native._kernel  # timed bare, once NativeIK has handed it the weights
     frame.set_target_from_configuration(config)
     native.solve(config, DT)
     A, b = np.empty((6, 6)), np.empty(6)
-    G, h = np.empty((16, 6)), np.empty(16)
     names = (
         "native_kernel",
         "native_solve",
         "native_solve_collision",
+        "native_solve_custom",
+        "custom_task_rows",
         "set_target",
-        "python_frame_task",
-        "python_posture_task",
-        "python_limit_boxes",
-        "python_collision_rows",
-        "python_solve",
-        "python_solve_collision",
         "integrate",
     )
     samples = {name: np.empty(steps) for name in names}
     clock = time.perf_counter_ns
     for k in range(steps):
+        custom_frame.set_target(targets.positions[k], targets.rotations[k])
         t0 = clock()
         frame.set_target(targets.positions[k], targets.rotations[k])
         t1 = clock()
@@ -410,26 +415,16 @@ def breakdown(steps: int) -> dict[str, float]:
         t2 = clock()
         native_guarded.solve(config, DT)
         t3 = clock()
-        frame.fill_weighted_rows(config, A, b)
+        native_custom.solve(config, DT)
         t4 = clock()
-        posture.fill_weighted_rows(config, A, b)
+        custom_frame.fill_weighted_rows(config, A, b)
         t5 = clock()
-        for limit in limits:
-            limit.velocity_bounds(config, DT, b)
-        t6 = clock()
-        avoidance.compute_rows(config, G, h)
-        t7 = clock()
-        guarded.solve(config, DT)
-        t8 = clock()
-        plain.solve(config, DT)
-        t9 = clock()
         v = native.solve(config, DT).v
-        t10 = clock()
+        t6 = clock()
         config.integrate_inplace(v, DT)
-        t11 = clock()
-        native_pieces = (t2 - t1, t10 - t9, t3 - t2, t1 - t0)
-        python_pieces = (t4 - t3, t5 - t4, t6 - t5, t7 - t6, t9 - t8, t8 - t7)
-        for name, duration in zip(names, (*native_pieces, *python_pieces, t11 - t10), strict=True):
+        t7 = clock()
+        pieces = (t2 - t1, t6 - t5, t3 - t2, t4 - t3, t5 - t4, t1 - t0, t7 - t6)
+        for name, duration in zip(names, pieces, strict=True):
             samples[name][k] = duration
     return {f"{name}_median_us": float(np.median(values) * 1e-3) for name, values in samples.items()}
 

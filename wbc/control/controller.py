@@ -35,7 +35,7 @@ from wbc.control.settings import ControllerSettings
 from wbc.control.smoothing import ReferenceSmoother
 from wbc.control.torque import TorqueConfig, TorqueController
 from wbc.control.watchdog import Watchdog
-from wbc.ik.differential import DifferentialIK, IKStatus
+from wbc.ik.differential import IKStatus
 from wbc.ik.native import NativeIK
 
 STAGES = ("retarget", "ik", "smooth", "torque", "reflect")
@@ -123,8 +123,7 @@ class TeleopController:
                 safety_distance=s.collision_safety_m,
                 influence_distance=s.collision_influence_m,
             )
-        solver = NativeIK if s.ik_backend == "native" else DifferentialIK
-        self.ik = solver(
+        self.ik = NativeIK(
             self.reference,
             [self.pose_task, self.posture_task, DampingTask(1e-6)],
             limits=[VelocityLimit(limits), ConfigurationLimit(limits)],

@@ -19,8 +19,8 @@ class ControllerSettings:
     Retargeting: ``position_scale`` (slave m per master m), ``rotation`` (Touch → robot base),
     ``orientation_mode`` ("full", "position" or "tool_axis"). IK: costs of the tool pose and of the
     posture regularisation, Levenberg–Marquardt damping, collision safety/influence distances, and
-    ``ik_backend``: "native" (the compiled kernel, :class:`wbc.ik.native.NativeIK`) or "python"
-    (:class:`wbc.ik.differential.DifferentialIK`, the same QP in numpy).
+    ``ik_backend``: "native" only (:class:`wbc.ik.native.NativeIK`, the compiled solver, which also runs
+    tasks written in Python); the key stays accepted for old scenarios, and "python" is refused.
     Smoothing: factors on the module velocity/acceleration/jerk limits. Force: ``force_scale`` (master
     N per slave N; default the inverse of the position scale), passivity on/off, whether the wrench
     comes from the wrist sensor or is estimated from joint torques. ``watchdog_s``: time without a
@@ -75,8 +75,13 @@ class ControllerSettings:
                 f"controller.orientation_mode must be full, position or tool_axis, got "
                 f"{self.orientation_mode!r}"
             )
-        if self.ik_backend not in ("native", "python"):
-            raise ValueError(f"controller.ik_backend must be native or python, got {self.ik_backend!r}")
+        if self.ik_backend == "python":
+            raise ValueError(
+                'controller.ik_backend "python" is gone: custom tasks now run on the compiled solver; '
+                'drop the key or set it to "native"'
+            )
+        if self.ik_backend != "native":
+            raise ValueError(f"controller.ik_backend must be native, got {self.ik_backend!r}")
         if not 0 <= self.collision_safety_m < self.collision_influence_m:
             raise ValueError("controller: need 0 ≤ collision_safety_m < collision_influence_m")
         rotation = np.asarray(self.rotation, dtype=float)

@@ -1,20 +1,26 @@
-// The compiled fast path of the differential IK (wbc/ik/native.py wraps it; wbc/ik/differential.py documents the QP).
+// The differential IK, compiled (wbc/ik/native.py wraps it; wbc/ik/differential.py documents the QP).
 //
-// One call of IKKernel::solve builds and solves, in C++, exactly the QP of wbc.ik.differential.DifferentialIK for the
-// built-in tasks and limits:
+// One call of IKKernel::solve builds and solves, in C++, the QP of one control step:
 //
 //     minimise   ½ vᵀ H v + gᵀ v          H = AᵀA + (Σμ + ε) I,  g = Aᵀb / dt  (stacked task rows A, b)
 //     subject to lower ≤ v ≤ upper        (velocity, position and acceleration limits, intersected in order)
-//                G v ≤ h                  (collision velocity dampers, rows of unit norm)
+//                G v ≤ h                  (collision velocity dampers, rows of unit norm, and the rows of
+//                                          inequality limits written in Python)
 //
 // with the kinematics (Pinocchio), the distances and witness points (coal through Pinocchio's geometry
 // model), the QP (a warm-started proxsuite::proxqp::dense::QP, built once) and the look-ahead check of
 // the solved step against the exact geometry at q ⊕ v dt (tasks/collision.py) all in one call, so a
-// control cycle pays Python's call overhead once instead of some hundred times. Every formula, tolerance
-// and fallback mirrors the Python path line by line; tests/test_native_ik.py checks that the two agree.
+// control cycle pays Python's call overhead once instead of some hundred times.
+//
+// The built-in tasks and limits are computed here. A task or limit written in Python takes part through
+// buffers the Python side fills before each call (its weighted rows A, b and damping μ; its velocity box;
+// its inequality rows G, h), which the kernel stacks with its own. tests/oracle_ik.py builds the same QP
+// in numpy and tests/test_native_ik.py holds the two to the same answer.
 //
 // The Python side owns the problem's data: task targets are read each call straight from the tasks'
-// numpy buffers (bound once, never copied), costs and gains are re-sent when they change.
+// numpy buffers (bound once, never copied), costs and gains are re-sent when they change. The codes
+// shared with Python (statuses, task, limit and shape kinds) are exported by name (py::enum_), so
+// reordering an enum cannot remap them.
 
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
@@ -58,10 +64,13 @@ namespace {
 constexpr double kInf = std::numeric_limits<double>::infinity();
 constexpr auto kNone = std::nullopt;  // an absent QP block (no equality rows, no inequality rows)
 
-enum Status : int { kSolved = 0, kInfeasible = 1, kSolverFailed = 2, kNonFinite = 3 };
-enum TaskKind : int { kFrame = 0, kPosition = 1, kOrientation = 2, kPosture = 3, kDamping = 4 };
-enum LimitKind : int { kVelocity = 0, kConfiguration = 1, kAcceleration = 2 };
-enum ShapeKind : int { kBox = 0, kSphere = 1, kCylinder = 2, kCapsule = 3 };
+// Exported to Python by name (see PYBIND11_MODULE): the values are private to this file.
+enum Status : int { kSolved, kInfeasible, kSolverFailed, kNonFinite };
+enum TaskKind : int { kFrame, kPosition, kOrientation, kPosture, kDamping, kCustomTask };
+enum LimitKind : int { kVelocity, kConfiguration, kAcceleration, kCustomLimit };
+enum ShapeKind : int { kBox, kSphere, kCylinder, kCapsule };
+
+inline bool is_frame_task(TaskKind kind) { return kind == kFrame || kind == kPosition || kind == kOrientation; }
 
 /// A numpy buffer of exactly ``size`` float64s, C-contiguous, held (not copied) for reading every call.
 Array bind_buffer(const py::array& array, py::ssize_t size, const char* name) {
@@ -95,7 +104,7 @@ const char* proxqp_status_name(qp::QPSolverOutput status) {
 
 /// One task's stacked weighted rows: A = W J (dim × nv), b = α W e, μ = λ‖b‖² (wbc/ik/differential.py, tasks/).
 struct TaskRows {
-  int kind = kFrame;
+  TaskKind kind = kFrame;
   int frame_id = 0;
   int dim = 0;
   Vector cost;          // w (dim)
@@ -104,15 +113,25 @@ struct TaskRows {
   Array target_position;  // (3,) m — FrameTask/PositionTask
   Array target_rotation_t;  // (3, 3) row-major — FrameTask/OrientationTask: R*ᵀ
   Array target_posture;   // (nq,) — PostureTask
+  // A task written in Python: its rows A (dim × nv), b (dim) and μ (1), filled by Python before each call.
+  Array custom_rows, custom_offsets, custom_damping;
 };
 
 /// One velocity box (tasks/limits.py).
 struct BoxLimit {
-  int kind = kVelocity;
+  LimitKind kind = kVelocity;
   bool soft = false;
   RowMatrix bounds;  // (2, nv): velocity bounds, or position bounds [q_min + m; q_max − m]
   Vector acceleration;
   double gain = 1.0;
+  Array custom_bounds;  // a limit written in Python: its box (2 × nv), filled by Python before each call
+};
+
+/// The inequality rows G v ≤ h (m × nv, m) of a limit written in Python, filled by Python before each call
+/// (unused rows 0 · v ≤ +inf); they sit after the collision rows in the QP.
+struct InequalityRows {
+  Array G, h;
+  int rows = 0;
 };
 
 /// The collision pairs and their per-cycle state (tasks/collision.py).
@@ -173,14 +192,16 @@ class IKKernel {
     box_lower_ = box_upper_ = row_ = Eigen::RowVectorXd(nv_);
     qp_lower_ = qp_upper_ = Vector(nv_);
     frame_jacobian_ = Matrix::Zero(6, nv_);
+    q_next_ = Vector(model_.nq);
   }
 
   int nv() const { return nv_; }
 
   // ------------------------------------------------------------------ problem set-up
     /// A frame task reading its target from the task's buffers p* (3) and R*ᵀ (3 × 3, row-major).
-  void add_frame_task(int kind, int frame_id, const py::array& target_position,
+  void add_frame_task(TaskKind kind, int frame_id, const py::array& target_position,
                       const py::array& target_rotation_t) {
+    if (!is_frame_task(kind)) throw std::invalid_argument("add_frame_task takes a frame task kind");
     if (frame_id < 0 || frame_id >= static_cast<int>(model_.nframes))
       throw std::invalid_argument("frame id " + std::to_string(frame_id) + " is not in the model");
     TaskRows task;
@@ -192,7 +213,8 @@ class IKKernel {
     add_task(std::move(task));
   }
 
-  void add_joint_task(int kind, const py::array& target_posture) {
+  void add_joint_task(TaskKind kind, const py::array& target_posture) {
+    if (kind != kPosture && kind != kDamping) throw std::invalid_argument("add_joint_task takes a joint task kind");
     TaskRows task;
     task.kind = kind;
     task.dim = nv_;
@@ -200,15 +222,31 @@ class IKKernel {
     add_task(std::move(task));
   }
 
-  /// Costs and gains of task ``index`` (re-sent by Python whenever a task's parameters change).
+  /// A task written in Python: each call reads its rows A = W J from ``rows`` (dim × nv), b = α W e from
+  /// ``offsets`` (dim) and μ from ``damping`` (1), buffers Python fills before the call.
+  void add_custom_task(const py::array& rows, const py::array& offsets, const py::array& damping) {
+    if (rows.ndim() != 2 || rows.shape(1) != nv_)
+      throw std::invalid_argument("custom task rows must have shape (dim, nv)");
+    TaskRows task;
+    task.kind = kCustomTask;
+    task.dim = static_cast<int>(rows.shape(0));
+    task.custom_rows = bind_buffer(rows, task.dim * nv_, "custom task rows");
+    task.custom_offsets = bind_buffer(offsets, task.dim, "custom task offsets");
+    task.custom_damping = bind_buffer(damping, 1, "custom task damping");
+    add_task(std::move(task));
+  }
+
+  /// Costs and gains of built-in task ``index`` (re-sent by Python whenever that task's parameters change).
   void set_task_weights(int index, const Array& cost, double gain, double lm_damping) {
     TaskRows& task = tasks_.at(index);
+    if (task.kind == kCustomTask) throw std::invalid_argument("a custom task applies its own weights");
     task.cost = to_vector(cost, task.dim, "task cost");
     task.weighted_gain = gain * task.cost;
     task.lm_damping = lm_damping;
   }
 
-  void add_limit(int kind, bool soft, const Array& bounds, const Array& acceleration, double gain) {
+  void add_limit(LimitKind kind, bool soft, const Array& bounds, const Array& acceleration, double gain) {
+    if (kind == kCustomLimit) throw std::invalid_argument("a custom limit is added with add_custom_limit");
     BoxLimit limit;
     limit.kind = kind;
     limit.soft = soft;
@@ -220,15 +258,36 @@ class IKKernel {
         throw std::invalid_argument("limit bounds must have shape (2, nv)");
       limit.bounds = Eigen::Map<const RowMatrix>(bounds.data(), 2, nv_);
     }
-    limits_.push_back(std::move(limit));
-    if (!soft) hard_limits_.push_back(limits_.size() - 1);
-    all_limits_.push_back(limits_.size() - 1);
+    push_limit(std::move(limit));
   }
 
-  void add_geometry(const std::string& name, int shape, const Array& size, int parent_joint, int parent_frame,
-                    const Array& placement) {
+  /// A box limit written in Python: each call reads its box (2 × nv: lower; upper) from ``bounds``, a buffer
+  /// Python fills before the call; ``soft`` as for the built-in limits.
+  void add_custom_limit(bool soft, const py::array& bounds) {
+    BoxLimit limit;
+    limit.kind = kCustomLimit;
+    limit.soft = soft;
+    limit.custom_bounds = bind_buffer(bounds, 2 * nv_, "custom limit bounds");
+    push_limit(std::move(limit));
+  }
+
+  /// The inequality rows G v ≤ h of a limit written in Python: each call reads them from ``G`` (m × nv) and
+  /// ``h`` (m), buffers Python fills before the call.
+  void add_inequality_rows(const py::array& G, const py::array& h) {
+    if (G.ndim() != 2 || G.shape(1) != nv_ || G.shape(0) < 1)
+      throw std::invalid_argument("inequality rows must have shape (m ≥ 1, nv)");
+    InequalityRows rows;
+    rows.rows = static_cast<int>(G.shape(0));
+    rows.G = bind_buffer(G, rows.rows * nv_, "inequality rows G");
+    rows.h = bind_buffer(h, rows.rows, "inequality bounds h");
+    inequality_rows_ += rows.rows;
+    inequalities_.push_back(std::move(rows));
+  }
+
+  void add_geometry(const std::string& name, ShapeKind shape, const Array& size, int parent_joint,
+                    int parent_frame, const Array& placement) {
     static const py::ssize_t sizes[] = {3, 1, 2, 2};  // box, sphere, cylinder, capsule
-    if (shape < 0 || shape > kCapsule || size.size() != sizes[shape] || placement.size() != 16)
+    if (size.size() != sizes[shape] || placement.size() != 16)
       throw std::invalid_argument(name + ": a shape needs its sizes (box 3, sphere 1, cylinder/capsule 2) "
                                          "and a 4×4 placement");
     if (parent_joint < 0 || parent_joint >= static_cast<int>(model_.njoints))
@@ -293,15 +352,11 @@ class IKKernel {
     c.late.reserve(max_rows);
     c.filled.reserve(max_rows);
     c.lookahead_pairs.assign(lookahead_rows, 0);
-    n_rows_ = max_rows + lookahead_rows;
-    q_next_ = Vector(model_.nq);
-    G_ = RowMatrix::Zero(n_rows_, nv_);
-    h_ = Vector::Constant(n_rows_, kInf);
-    l_ = Vector::Constant(n_rows_, -kInf);
-    Gv_ = Vector(n_rows_);
+    collision_rows_ = max_rows + lookahead_rows;
   }
 
-  /// Size the stacked rows and build the two QPs (box only, and with the collision rows).
+  /// Size the stacked rows and the inequality rows (collision rows first, then the custom limits' rows),
+  /// and build the two QPs (box only, and with the rows).
   void finalize() {
     int rows = 0;
     for (const auto& task : tasks_) rows += task.dim;
@@ -309,19 +364,28 @@ class IKKernel {
     b_ = Vector::Zero(rows);
     H_ = Matrix::Zero(nv_, nv_);
     c_ = Vector::Zero(nv_);
+    n_rows_ = collision_rows_ + inequality_rows_;
+    G_ = RowMatrix::Zero(n_rows_, nv_);
+    h_ = Vector::Constant(n_rows_, kInf);
+    l_ = Vector::Constant(n_rows_, -kInf);
+    Gv_ = Vector(n_rows_);
     qp_box_ = make_qp(0);
     if (n_rows_) qp_rows_ = make_qp(n_rows_);
   }
 
   // ------------------------------------------------------------------ the step
-  void reset(const Array& velocity) { previous_velocity_ = to_vector(velocity, nv_, "velocity"); }
+  void reset(const Array& velocity) {
+    previous_velocity_ = to_vector(velocity, nv_, "velocity");
+    publish_previous_velocity();
+  }
 
-  py::array_t<double> previous_velocity() const { return to_numpy(previous_velocity_); }
-
-  /// Where solve writes its answer: v (nv) and the box (2 × nv), arrays owned by the Python wrapper.
-  void bind_outputs(const py::array& v_out, const py::array& box_out) {
+  /// Where solve writes its answer: v (nv), the box (2 × nv) and the velocity the next step's acceleration
+  /// limit starts from (nv; also written by reset), arrays owned by the Python wrapper.
+  void bind_outputs(const py::array& v_out, const py::array& box_out, const py::array& previous_out) {
     v_out_ = bind_buffer(v_out, nv_, "v_out");
     box_out_ = bind_buffer(box_out, 2 * nv_, "box_out");
+    previous_out_ = bind_buffer(previous_out, nv_, "previous_out");
+    publish_previous_velocity();
   }
 
   /// One step from q (nq) for dt seconds: v (0 unless solved) and the box into the bound outputs;
@@ -334,6 +398,7 @@ class IKKernel {
     int iterations = 0, rows = 0, extra = 0;
     bool relaxed = false;
     const int status = step(q, dt, iterations, rows, relaxed, extra);
+    publish_previous_velocity();
     Eigen::Map<Vector> v(v_out_.mutable_data(), nv_);
     Eigen::Map<RowMatrix>(box_out_.mutable_data(), 2, nv_) = box_;
     long joint_mask = 0, row_mask = 0;
@@ -354,15 +419,19 @@ class IKKernel {
                           row_mask);
   }
 
-  /// The QP of the next step without solving it: (H, g, box, G, h), the rows in use only.
+  /// The QP of the next step without solving it: (H, g, box, G, h), the rows in use only (the collision
+  /// rows, then the custom limits' rows).
   py::tuple compute_qp(const Array& q_array, double dt) {
     const Eigen::Map<const Vector> q(checked_q(q_array), model_.nq);
     kinematics(q);
     if (!build_objective(q, dt)) throw std::invalid_argument("the task objective is not finite");
     intersect_boxes(q, dt, all_limits_);
-    const int rows = n_rows_ ? build_rows(q) : 0;
-    RowMatrix G = G_.topRows(rows);
-    Vector h = h_.head(rows);
+    const int rows = collision_rows_ ? build_rows(q) : 0;
+    if (!fill_inequalities()) throw std::invalid_argument("an inequality row is not finite");
+    RowMatrix G(rows + inequality_rows_, nv_);
+    Vector h(rows + inequality_rows_);
+    G << G_.topRows(rows), G_.bottomRows(inequality_rows_);
+    h << h_.head(rows), h_.tail(inequality_rows_);
     return py::make_tuple(to_numpy(Matrix(H_)), to_numpy(c_), to_numpy(box_), to_numpy(G), to_numpy(h));
   }
 
@@ -389,10 +458,11 @@ class IKKernel {
     reason_.clear();
     kinematics(q);
     if (!build_objective(q, dt)) return fallback(kNonFinite, "the task objective is not finite");
-    intersect_boxes(q, dt, all_limits_);
-    rows = n_rows_ ? build_rows(q) : 0;
+    if (!intersect_boxes(q, dt, all_limits_)) return fallback(kNonFinite, "a velocity limit is not finite");
+    rows = collision_rows_ ? build_rows(q) : 0;
     if (rows && !std::isfinite(G_.topRows(rows).sum() + h_.head(rows).sum()))
       return fallback(kNonFinite, "a collision row is not finite");
+    if (!fill_inequalities()) return fallback(kNonFinite, "an inequality row is not finite");
 
     int status = solve_within_limits(q, dt, rows, iterations, relaxed);
     if (status == kSolved && rows) status = look_ahead(q, dt, rows, iterations, relaxed, extra);
@@ -402,20 +472,20 @@ class IKKernel {
     return kSolved;
   }
 
-  /// Solve with the first ``rows`` collision rows (wbc/ik/differential.py _solve_within_limits): the soft limits yield
-  /// when a row cannot be met in the box or the QP fails with them; the solution is clipped into the box
-  /// and checked against the rows (Gv_ holds G v).
+  /// Solve with the first ``rows`` collision rows and the custom limits' rows: the soft limits yield when a
+  /// row cannot be met in the box or the QP fails with them; the solution is clipped into the box and
+  /// checked against the rows (Gv_ holds G v).
   int solve_within_limits(const Eigen::Map<const Vector>& q, double dt, int rows, int& iterations,
                           bool& relaxed) {
     const bool soft = hard_limits_.size() < all_limits_.size();
-    if (rows && rows_unreachable(rows)) {
+    if ((rows || inequality_rows_) && rows_unreachable(rows)) {
       // Some row cannot be met anywhere in the box: drop the soft limits, or stop if that is not enough.
       if (soft && !relaxed) {
         intersect_boxes(q, dt, hard_limits_);
         relaxed = true;
       }
       if (!soft || rows_unreachable(rows)) {
-        reason_ = "a collision row cannot be met within the velocity box";
+        reason_ = "a collision or limit row cannot be met within the velocity box";
         return kInfeasible;
       }
     }
@@ -435,6 +505,15 @@ class IKKernel {
       if (worst > active_tolerance_ * (1.0 + h_.head(rows).cwiseAbs().maxCoeff())) {
         char text[96];
         std::snprintf(text, sizeof text, "solution violates a collision row by %.3g", worst);
+        reason_ = text;
+        return kSolverFailed;
+      }
+    }
+    for (int i = collision_rows_; i < n_rows_; ++i) {
+      Gv_[i] = G_.row(i).dot(v_);
+      if (Gv_[i] - h_[i] > active_tolerance_ * (1.0 + std::abs(h_[i]))) {
+        char text[96];
+        std::snprintf(text, sizeof text, "solution violates a limit row by %.3g", Gv_[i] - h_[i]);
         reason_ = text;
         return kSolverFailed;
       }
@@ -518,7 +597,7 @@ class IKKernel {
   void kinematics(const Eigen::Map<const Vector>& q) {
     pin::computeJointJacobians(model_, data_, q);
     for (const auto& task : tasks_)
-      if (task.kind <= kOrientation) pin::updateFramePlacement(model_, data_, task.frame_id);
+      if (is_frame_task(task.kind)) pin::updateFramePlacement(model_, data_, task.frame_id);
   }
 
   /// H = AᵀA + (Σμ + ε) I and g = Aᵀb / dt from the stacked task rows; false if not finite.
@@ -540,6 +619,12 @@ class IKKernel {
 
   template <typename RowsA, typename RowsB>
   double fill_rows(const TaskRows& task, const Eigen::Map<const Vector>& q, RowsA& A, RowsB& b) {
+    if (task.kind == kCustomTask) {
+      // Rows Python filled before the call.
+      A = Eigen::Map<const RowMatrix>(task.custom_rows.data(), task.dim, nv_);
+      b = Eigen::Map<const Vector>(task.custom_offsets.data(), task.dim);
+      return task.custom_damping.data()[0];
+    }
     if (task.kind == kPosture || task.kind == kDamping) {
       // A = diag(w); posture b = α w ∘ (q − q*), damping b = 0.
       A.setZero();
@@ -586,12 +671,13 @@ class IKKernel {
     return task.lm_damping ? task.lm_damping * b.squaredNorm() : 0.0;
   }
 
-  /// The box = the limits' boxes intersected in priority order (each clipped into the box so far).
-  void intersect_boxes(const Eigen::Map<const Vector>& q, double dt, const std::vector<std::size_t>& order) {
+  /// The box = the limits' boxes intersected in priority order (each clipped into the box so far); false if
+  /// a custom limit's box holds a NaN.
+  bool intersect_boxes(const Eigen::Map<const Vector>& q, double dt, const std::vector<std::size_t>& order) {
     if (order.empty()) {
       box_.setConstant(kInf);
       box_.row(0).setConstant(-kInf);
-      return;
+      return true;
     }
     bool first = true;
     RowMatrix& bounds = bounds_;
@@ -600,11 +686,15 @@ class IKKernel {
       const BoxLimit& limit = limits_[index];
       switch (limit.kind) {
         case kVelocity: bounds = limit.bounds; break;
+        case kCustomLimit:
+          bounds = Eigen::Map<const RowMatrix>(limit.custom_bounds.data(), 2, nv_);
+          if (bounds.hasNaN()) return false;
+          break;
         case kConfiguration:
           bounds.row(0) = (limit.bounds.row(0) - q.transpose()) * (limit.gain / dt);
           bounds.row(1) = (limit.bounds.row(1) - q.transpose()) * (limit.gain / dt);
           break;
-        default:
+        case kAcceleration:
           bounds.row(0) = previous_velocity_.transpose() - limit.acceleration.transpose() * dt;
           bounds.row(1) = previous_velocity_.transpose() + limit.acceleration.transpose() * dt;
       }
@@ -618,6 +708,7 @@ class IKKernel {
       for (int side = 0; side < 2; ++side)
         for (int j = 0; j < nv_; ++j) box_(side, j) = std::max(std::min(bounds(side, j), upper[j]), lower[j]);
     }
+    return true;
   }
 
   /// Collision rows into G, h (tasks/collision.py compute_rows); rows left over become 0·v ≤ +inf.
@@ -690,13 +781,34 @@ class IKKernel {
   }
 
   /// True if some row i is violated at every point of the box: Σ_j min(G_ij lower_j, G_ij upper_j) > h_i.
+  /// (The first ``rows`` collision rows and the custom limits' rows.)
   bool rows_unreachable(int rows) const {
-    for (int i = 0; i < rows; ++i) {
-      double lowest = 0.0;
-      for (int j = 0; j < nv_; ++j) lowest += nan_min(G_(i, j) * box_(0, j), G_(i, j) * box_(1, j));
-      if (lowest > h_[i] + active_tolerance_) return true;
-    }
+    for (int i = 0; i < rows; ++i)
+      if (row_unreachable(i)) return true;
+    for (int i = collision_rows_; i < n_rows_; ++i)
+      if (row_unreachable(i)) return true;
     return false;
+  }
+
+  bool row_unreachable(int i) const {
+    double lowest = 0.0;
+    for (int j = 0; j < nv_; ++j) lowest += nan_min(G_(i, j) * box_(0, j), G_(i, j) * box_(1, j));
+    return lowest > h_[i] + active_tolerance_;
+  }
+
+  /// The custom limits' rows from their buffers into the tail of G, h; false if one is not finite (a NaN in
+  /// G or h, or an infinite G entry; h = +inf marks an unused row).
+  bool fill_inequalities() {
+    int offset = collision_rows_;
+    for (const InequalityRows& rows : inequalities_) {
+      auto G = G_.middleRows(offset, rows.rows);
+      auto h = h_.segment(offset, rows.rows);
+      G = Eigen::Map<const RowMatrix>(rows.G.data(), rows.rows, nv_);
+      h = Eigen::Map<const Vector>(rows.h.data(), rows.rows);
+      if (!std::isfinite(G.sum()) || h.hasNaN()) return false;
+      offset += rows.rows;
+    }
+    return true;
   }
 
   std::unique_ptr<qp::dense::QP<double>> make_qp(int n_rows) {
@@ -725,7 +837,7 @@ class IKKernel {
   /// Update the QP in place and solve it warm; a failed warm solve (and every ``warm = false`` solve) is
   /// redone from scratch: init with the same data and a cold solve with the full iteration budget.
   int solve_qp(bool warm, int& iterations) {
-    const bool with_rows = rows_used_ > 0;
+    const bool with_rows = rows_used_ > 0 || inequality_rows_ > 0;
     qp::dense::QP<double>& problem = with_rows ? *qp_rows_ : *qp_box_;
     Vector &lower = qp_lower_, &upper = qp_upper_;
     lower = box_.row(0).transpose();
@@ -770,6 +882,10 @@ class IKKernel {
     return kSolverFailed;
   }
 
+  void publish_previous_velocity() {
+    if (previous_out_.size() == nv_) Eigen::Map<Vector>(previous_out_.mutable_data(), nv_) = previous_velocity_;
+  }
+
   /// The safe answer: do not move (v = 0); the next step starts from rest.
   int fallback(int status, const std::string& reason) {
     reason_ = reason;
@@ -778,6 +894,13 @@ class IKKernel {
   }
 
   double min_distance(int rows) const { return rows ? collision_.distances.head(rows).minCoeff() : kInf; }
+
+  void push_limit(BoxLimit&& limit) {
+    const bool soft = limit.soft;
+    limits_.push_back(std::move(limit));
+    if (!soft) hard_limits_.push_back(limits_.size() - 1);
+    all_limits_.push_back(limits_.size() - 1);
+  }
 
   void add_task(TaskRows&& task) {
     task.cost = Vector::Zero(task.dim);
@@ -800,7 +923,7 @@ class IKKernel {
   pin::Model model_;
   pin::Data data_, ahead_;  // kinematics at q, and at q ⊕ v dt for the look-ahead check
   int nv_ = 0;
-  int n_rows_ = 0;
+  int collision_rows_ = 0, inequality_rows_ = 0, n_rows_ = 0;  // G's rows: collision, custom limits', all
   int rows_used_ = 0, base_rows_ = 0;  // rows in the QP, of which the damper rows at q
   double regularization_, eps_abs_;
   int warm_iterations_, cold_iterations_;
@@ -808,6 +931,7 @@ class IKKernel {
   std::vector<TaskRows> tasks_;
   std::vector<BoxLimit> limits_;
   std::vector<std::size_t> all_limits_, hard_limits_;
+  std::vector<InequalityRows> inequalities_;
   Collision collision_;
   RowMatrix A_, box_, G_;
   Matrix H_, G_dense_, frame_jacobian_;
@@ -817,14 +941,37 @@ class IKKernel {
   Eigen::RowVectorXd box_lower_, box_upper_, row_;
   Vector qp_lower_, qp_upper_, q_next_;
   std::unique_ptr<qp::dense::QP<double>> qp_box_, qp_rows_;
-  Array v_out_, box_out_;
+  Array v_out_, box_out_, previous_out_;
   std::string reason_;
 };
 
 }  // namespace
 
 PYBIND11_MODULE(_ik_kernel, m) {
-  m.doc() = "The compiled fast path of wbc.ik.differential.DifferentialIK (use it through wbc.ik.native.NativeIK).";
+  m.doc() = "The differential IK, compiled (use it through wbc.ik.native.NativeIK).";
+  // The codes shared with Python, by name: wbc.ik.native looks each one up by its name.
+  py::enum_<Status>(m, "Status", "The outcome of a step (IKStatus by member name).")
+      .value("SOLVED", kSolved)
+      .value("INFEASIBLE", kInfeasible)
+      .value("SOLVER_FAILED", kSolverFailed)
+      .value("NON_FINITE", kNonFinite);
+  py::enum_<TaskKind>(m, "TaskKind", "The built-in tasks by class name, and Custom: rows filled in Python.")
+      .value("FrameTask", kFrame)
+      .value("PositionTask", kPosition)
+      .value("OrientationTask", kOrientation)
+      .value("PostureTask", kPosture)
+      .value("DampingTask", kDamping)
+      .value("Custom", kCustomTask);
+  py::enum_<LimitKind>(m, "LimitKind", "The built-in box limits by class name, and Custom: a box filled in Python.")
+      .value("VelocityLimit", kVelocity)
+      .value("ConfigurationLimit", kConfiguration)
+      .value("AccelerationLimit", kAcceleration)
+      .value("Custom", kCustomLimit);
+  py::enum_<ShapeKind>(m, "ShapeKind", "The collision primitives by coal class name.")
+      .value("Box", kBox)
+      .value("Sphere", kSphere)
+      .value("Cylinder", kCylinder)
+      .value("Capsule", kCapsule);
   py::class_<IKKernel>(m, "IKKernel")
       .def(py::init<const std::string&, double, double, int, int, double, double>(), py::arg("model_text"),
            py::arg("regularization"), py::arg("eps_abs"), py::arg("warm_iterations"),
@@ -832,13 +979,15 @@ PYBIND11_MODULE(_ik_kernel, m) {
       .def_property_readonly("nv", &IKKernel::nv)
       .def("add_frame_task", &IKKernel::add_frame_task)
       .def("add_joint_task", &IKKernel::add_joint_task)
+      .def("add_custom_task", &IKKernel::add_custom_task)
       .def("set_task_weights", &IKKernel::set_task_weights)
       .def("add_limit", &IKKernel::add_limit)
+      .def("add_custom_limit", &IKKernel::add_custom_limit)
+      .def("add_inequality_rows", &IKKernel::add_inequality_rows)
       .def("add_geometry", &IKKernel::add_geometry)
       .def("set_collision", &IKKernel::set_collision)
       .def("finalize", &IKKernel::finalize)
       .def("reset", &IKKernel::reset)
-      .def("previous_velocity", &IKKernel::previous_velocity)
       .def("bind_outputs", &IKKernel::bind_outputs)
       .def("solve", &IKKernel::solve)
       .def("compute_qp", &IKKernel::compute_qp)

@@ -1,21 +1,31 @@
-"""The compiled fast path of the differential IK: the QP of :mod:`wbc.ik.differential`, built and
-solved in C++.
+"""The differential IK (:mod:`wbc.ik.differential`), built and solved in C++: :class:`NativeIK`.
 
-:class:`NativeIK` takes the same tasks, limits and collision avoidance as
-:class:`~wbc.ik.differential.DifferentialIK` and gives the same answer: tests/test_native_ik.py holds the two
-to ``AGREEMENT`` = 5e-8 rad/s, about proxqp's own tolerance, with the same statuses and fallbacks.
 One ``solve`` is one call into ``wbc.ik._ik_kernel`` (wbc/ik/_ik_kernel.cpp): forward kinematics and
 Jacobians (Pinocchio), distances and witness points (coal), the stacked task rows, the velocity box,
 the damper rows, the warm-started proxqp solve and the look-ahead check of the step, all without
-returning to Python. It reads
-``configuration.q`` only: the kernel runs its own kinematics, so the configuration need not be
-updated for it.
+returning to Python.
 
-It covers the built-in parts — ``FrameTask``, ``PositionTask``, ``OrientationTask``, ``PostureTask``,
-``DampingTask``; ``VelocityLimit``, ``ConfigurationLimit``, ``AccelerationLimit``; ``CollisionAvoidance``
-with box, sphere, cylinder and capsule geoms — and refuses anything else with a TypeError that points
-to ``DifferentialIK`` (a task of your own runs there, on the same QP). Task targets are read straight
-from the tasks' buffers at every solve; changed costs, gains or damping are picked up at the next solve.
+The built-in parts are computed in the kernel: ``FrameTask``, ``PositionTask``, ``OrientationTask``,
+``PostureTask``, ``DampingTask``; ``VelocityLimit``, ``ConfigurationLimit``, ``AccelerationLimit``;
+``CollisionAvoidance`` with box, sphere, cylinder and capsule geoms. For them the kernel reads
+``configuration.q`` only and runs its own kinematics, so the configuration need not be updated for it.
+Task targets are read straight from the tasks' buffers (:attr:`tasks.FrameTask.target_buffers`,
+:attr:`tasks.PostureTask.target_buffer`) at every solve; a task's changed cost, gain or damping is
+re-sent at the next solve (its :attr:`tasks.Task.revision` moved).
+
+Parts written in Python join the same QP (the hook):
+
+- a task — any other :class:`tasks.Task`, subclasses of the built-ins included — adds its weighted rows:
+  before each kernel call its ``fill_weighted_rows(configuration, A, b)`` (by default A = W J from
+  ``compute_jacobian``, b = α W e from ``compute_error``, μ = λ‖b‖²) writes into buffers the kernel
+  stacks with its own rows;
+- a box limit (``velocity_bounds(configuration, dt, previous_velocity)``, optionally ``soft``) adds its
+  box, intersected in its place in the limits' priority order;
+- an inequality limit (``compute_qp_inequalities(configuration, dt)`` → ``(G, h)``, see
+  :class:`wbc.ik.differential.InequalityLimit`) adds its rows G v ≤ h after the collision rows.
+
+Those read the configuration's kinematics (``configuration.data``, computed once per q), and are
+evaluated once per ``solve``, before the kernel runs: an error they raise leaves the solver unchanged.
 """
 
 from __future__ import annotations
@@ -49,121 +59,118 @@ from wbc.ik.differential import (
     IKInfo,
     IKResult,
     IKStatus,
+    InequalityLimit,
     check_dt,
     check_problem,
+    read_box,
+    read_inequalities,
 )
 
-#: Kernel codes (wbc/ik/_ik_kernel.cpp enums) of the supported parts.
-_FRAME_TASKS = {FrameTask: 0, PositionTask: 1, OrientationTask: 2}
-_JOINT_TASKS = {PostureTask: 3, DampingTask: 4}
-_STATUSES = (IKStatus.SOLVED, IKStatus.INFEASIBLE, IKStatus.SOLVER_FAILED, IKStatus.NON_FINITE)
+_TASK_KINDS = _ik_kernel.TaskKind.__members__
+_LIMIT_KINDS = _ik_kernel.LimitKind.__members__
+_SHAPE_KINDS = _ik_kernel.ShapeKind.__members__
+#: The built-in parts the kernel computes itself, each paired with the kernel's code of its class name.
+FRAME_TASKS = {kind: _TASK_KINDS[kind.__name__] for kind in (FrameTask, PositionTask, OrientationTask)}
+JOINT_TASKS = {kind: _TASK_KINDS[kind.__name__] for kind in (PostureTask, DampingTask)}
+BOX_LIMITS = {
+    kind: _LIMIT_KINDS[kind.__name__] for kind in (VelocityLimit, ConfigurationLimit, AccelerationLimit)
+}
+SHAPES = {kind: _SHAPE_KINDS[kind.__name__] for kind in (coal.Box, coal.Sphere, coal.Cylinder, coal.Capsule)}
+#: The kernel's status codes, paired with IKStatus by member name.
+STATUSES = {int(_ik_kernel.Status.__members__[status.name]): status for status in IKStatus}
 _NO_ARRAY = np.zeros(0)
-#: How closely NativeIK's velocity matches DifferentialIK's on the same QP (equal to 1e-12), rad/s.
-#: proxqp stops at eps_abs = 1e-8, so where the two take different iteration paths (a thin relaxed
-#: box: 2 against 4 iterations) they agree to about that, not to rounding: measured 1e-13 on all but
-#: one step of 6000, 7.6e-9 on that one.
-AGREEMENT = 5e-8
 
 
-def _shape(geometry: coal.CollisionGeometry) -> tuple[int, np.ndarray]:
+def _shape(geometry: coal.CollisionGeometry) -> tuple[_ik_kernel.ShapeKind, np.ndarray]:
     """Kernel code and sizes of a coal primitive (box: full extents; cylinder, capsule: radius, length)."""
+    kind = SHAPES.get(type(geometry))
+    if kind is None:
+        raise TypeError(
+            f"NativeIK handles box, sphere, cylinder and capsule geoms, not {type(geometry).__name__}"
+        )
     if isinstance(geometry, coal.Box):
-        return 0, 2.0 * np.asarray(geometry.halfSide, dtype=float)
+        return kind, 2.0 * np.asarray(geometry.halfSide, dtype=float)
     if isinstance(geometry, coal.Sphere):
-        return 1, np.array([geometry.radius])
-    if isinstance(geometry, coal.Cylinder):
-        return 2, np.array([geometry.radius, 2.0 * geometry.halfLength])
-    if isinstance(geometry, coal.Capsule):
-        return 3, np.array([geometry.radius, 2.0 * geometry.halfLength])
-    raise TypeError(
-        f"NativeIK handles box, sphere, cylinder and capsule geoms, not {type(geometry).__name__}; "
-        "use wbc.ik.differential.DifferentialIK"
-    )
-
-
-class _KernelInfo(IKInfo):
-    """IKInfo whose active sets the kernel reported: a bit mask of the joints on a velocity bound and
-    the names of the pairs whose damper rows are active."""
-
-    __slots__ = ("_joint_mask", "_active_pairs")
-
-    def __init__(
-        self, iterations: int, rows: int, min_distance: float, reason: str, relaxed: bool, lookahead_rows: int
-    ) -> None:
-        super().__init__(iterations, rows, min_distance, reason, relaxed, lookahead_rows=lookahead_rows)
-        self._joint_mask = 0
-        self._active_pairs: tuple[str, ...] = ()
-
-    @property
-    def active_joint_bounds(self) -> tuple[int, ...]:
-        mask = self._joint_mask
-        return tuple(j for j in range(mask.bit_length()) if mask >> j & 1)
-
-    @property
-    def active_collision_pairs(self) -> tuple[str, ...]:
-        return self._active_pairs
+        return kind, np.array([geometry.radius])
+    return kind, np.array([geometry.radius, 2.0 * geometry.halfLength])
 
 
 class NativeIK:
-    """The differential IK of :class:`~wbc.ik.differential.DifferentialIK` (same arguments but
-    ``qp_solver``: the kernel always uses proxqp), compiled; see the module docstring."""
+    """The differential IK for one robot (see the module docstring and :mod:`wbc.ik.differential`).
+
+    ``tasks``: the objective. ``limits``: box limits in priority order (earlier wins a conflict; put the
+    velocity limit first) and inequality limits. ``collision``: velocity-damper rows.
+    ``regularization`` ε keeps H positive definite; ``eps_abs`` is proxqp's accuracy.
+    """
 
     def __init__(
         self,
         configuration: Configuration,
         tasks: Sequence[Task],
-        limits: Sequence[BoxLimit] = (),
+        limits: Sequence[BoxLimit | InequalityLimit] = (),
         collision: CollisionAvoidance | None = None,
         regularization: float = 1e-12,
         eps_abs: float = 1e-8,
     ) -> None:
-        check_problem(configuration, tasks, limits, regularization, eps_abs)
+        capacities = check_problem(configuration, tasks, limits, regularization, eps_abs)
         model = configuration.model
         self.model = model
         self.tasks = tuple(tasks)
         self.limits = tuple(limits)
         self.collision = collision
-        self.nv = model.nv
+        self.nv = nv = model.nv
         self.n_rows = collision.max_rows + LOOKAHEAD_ROWS if collision is not None else 0
         kernel = _ik_kernel.IKKernel(
             model.saveToString(), regularization, eps_abs, WARM_ITERATIONS, COLD_ITERATIONS,
             PRIMAL_INFEASIBILITY, ACTIVE_TOLERANCE,
         )  # fmt: skip
-        for task in self.tasks:
+        # The built-in tasks (index, task) whose weights the kernel holds, and the buffers of the parts
+        # written in Python, filled before each kernel call.
+        self._weighted: list[tuple[int, Task]] = []
+        self._custom_tasks: list[tuple[Task, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._custom_boxes: list[tuple[BoxLimit, np.ndarray]] = []
+        self._custom_rows: list[tuple[InequalityLimit, np.ndarray, np.ndarray]] = []
+        for index, task in enumerate(self.tasks):
             kind = type(task)
-            if kind in _FRAME_TASKS:
-                kernel.add_frame_task(
-                    _FRAME_TASKS[kind], task.frame_id, task._target_position, task._target_rotation_t
-                )
-            elif kind in _JOINT_TASKS:
-                kernel.add_joint_task(_JOINT_TASKS[kind], getattr(task, "_target", _NO_ARRAY))
+            if kind in FRAME_TASKS:
+                kernel.add_frame_task(FRAME_TASKS[kind], task.frame_id, *task.target_buffers)
+            elif kind in JOINT_TASKS:
+                target = task.target_buffer if kind is PostureTask else _NO_ARRAY
+                kernel.add_joint_task(JOINT_TASKS[kind], target)
             else:
-                raise TypeError(
-                    f"NativeIK runs the built-in tasks only; {kind.__name__} needs "
-                    "wbc.ik.differential.DifferentialIK"
-                )
-        for limit in self.limits:
+                rows, offsets, damping = np.zeros((task.dim, nv)), np.zeros(task.dim), np.zeros(1)
+                kernel.add_custom_task(rows, offsets, damping)
+                self._custom_tasks.append((task, rows, offsets, damping))
+                continue
+            self._weighted.append((index, task))
+        for limit, capacity in zip(self.limits, capacities, strict=True):
             kind = type(limit)
             if kind is VelocityLimit:
-                kernel.add_limit(0, False, limit.bounds, _NO_ARRAY, 1.0)
+                kernel.add_limit(BOX_LIMITS[kind], False, limit.bounds, _NO_ARRAY, 1.0)
             elif kind is ConfigurationLimit:
-                kernel.add_limit(1, False, limit.q_bounds, _NO_ARRAY, limit.gain)
+                kernel.add_limit(BOX_LIMITS[kind], False, limit.q_bounds, _NO_ARRAY, limit.gain)
             elif kind is AccelerationLimit:
-                kernel.add_limit(2, True, np.zeros((2, 0)), limit.acceleration, 1.0)
+                kernel.add_limit(BOX_LIMITS[kind], True, np.zeros((2, 0)), limit.acceleration, 1.0)
+            elif capacity == 0:
+                bounds = np.zeros((2, nv))
+                kernel.add_custom_limit(bool(getattr(limit, "soft", False)), bounds)
+                self._custom_boxes.append((limit, bounds))
             else:
-                raise TypeError(
-                    f"NativeIK runs the built-in limits only; {kind.__name__} needs "
-                    "wbc.ik.differential.DifferentialIK"
-                )
+                G, h = np.zeros((capacity, nv)), np.full(capacity, np.inf)
+                kernel.add_inequality_rows(G, h)
+                self._custom_rows.append((limit, G, h))
         if collision is not None:
             self._add_collision(kernel, collision)
         kernel.finalize()
         self._kernel = kernel
-        self._revision = -1
+        self._revisions = [-1] * len(self.tasks)
         self._targets_ready = False
-        self._v = np.zeros(self.nv)
-        self._box = np.zeros((2, self.nv))  # the last step's velocity box
-        kernel.bind_outputs(self._v, self._box)
+        self._v = np.zeros(nv)
+        self._box = np.zeros((2, nv))  # the last step's velocity box
+        self._previous = np.zeros(nv)  # the velocity the next step's acceleration limit starts from
+        self._previous_view = self._previous.view()  # what the custom box limits are shown of it
+        self._previous_view.setflags(write=False)
+        kernel.bind_outputs(self._v, self._box, self._previous)
 
     @staticmethod
     def _add_collision(kernel: _ik_kernel.IKKernel, collision: CollisionAvoidance) -> None:
@@ -174,9 +181,9 @@ class NativeIK:
             kernel.add_geometry(
                 geom.name, shape, size, geom.parentJoint, geom.parentFrame, geom.placement.homogeneous
             )
-        masks = collision._masks
+        first, second = collision.pair_masks
         kernel.set_collision(
-            list(collision.pairs), masks[0], masks[1], collision._approach, collision.safety_distance,
+            list(collision.pairs), first, second, collision.approach_bounds, collision.safety_distance,
             collision.influence_distance, collision.approach_speed, collision.max_rows, GJK_TOLERANCE,
             MIN_ROW_NORM, LOOKAHEAD_ROUNDS, LOOKAHEAD_ROWS, LOOKAHEAD_TOLERANCE,
         )  # fmt: skip
@@ -189,10 +196,11 @@ class NativeIK:
     @property
     def previous_velocity(self) -> np.ndarray:
         """The last velocity returned (a copy); the acceleration limit is relative to it."""
-        return self._kernel.previous_velocity()
+        return self._previous.copy()
 
     def reset(self, velocity: np.ndarray | None = None) -> None:
-        """Forget the previous step: set the velocity the acceleration limit starts from (default 0)."""
+        """Forget the previous step: set the velocity the acceleration limit starts from (default 0),
+        e.g. the measured q̇ when teleoperation engages."""
         if velocity is None:
             self._kernel.reset(np.zeros(self.nv))
             return
@@ -204,39 +212,49 @@ class NativeIK:
     def compute_qp(
         self, configuration: Configuration, dt: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The QP of the next step without solving it, ``(H, g, box, G, h)`` (see DifferentialIK)."""
+        """The QP of the next step without solving it, as fresh arrays ``(H, g, box, G, h)``:
+        minimise ½vᵀHv + gᵀv s.t. box[0] ≤ v ≤ box[1], G v ≤ h (only the rows in use: the collision
+        rows, then the inequality limits' rows)."""
         check_dt(dt)
-        self._prepare(configuration)
+        self._prepare(configuration, dt)
         return self._kernel.compute_qp(configuration.q, dt)
 
     def solve(self, configuration: Configuration, dt: float) -> IKResult:
         """The joint velocity for the next ``dt`` seconds from ``configuration.q``."""
         check_dt(dt)
-        self._prepare(configuration)
+        self._prepare(configuration, dt)
         status, iterations, rows, min_distance, relaxed, extra, joints, active_rows = self._kernel.solve(
             configuration.q, dt
         )
         if status:
-            info = _KernelInfo(iterations, rows, min_distance, self._kernel.fallback_reason, relaxed, extra)
-            return IKResult(np.zeros(self.nv), _STATUSES[status], info)
-        info = _KernelInfo(iterations, rows, min_distance, "", relaxed, extra)
-        info._joint_mask = joints
+            info = IKInfo(iterations, rows, min_distance, self._kernel.fallback_reason, relaxed, extra)
+            return IKResult(np.zeros(self.nv), STATUSES[status], info)
+        pairs: tuple[str, ...] = ()
         if active_rows:
-            pairs = self._kernel.row_pairs()
+            row_pairs = self._kernel.row_pairs()
             names = self.collision.pair_names
-            info._active_pairs = tuple(names[pairs[k]] for k in range(rows) if active_rows >> k & 1)
+            pairs = tuple(names[row_pairs[k]] for k in range(rows) if active_rows >> k & 1)
+        info = IKInfo(iterations, rows, min_distance, "", relaxed, extra, joints, pairs)
         return IKResult(self._v.copy(), IKStatus.SOLVED, info)
 
-    def _prepare(self, configuration: Configuration) -> None:
-        """Check the model, re-send changed task weights, and (until they all have one) the targets."""
+    def _prepare(self, configuration: Configuration, dt: float) -> None:
+        """Check the model and the targets, re-send the weights of the built-in tasks whose revision
+        moved, and fill the buffers of the parts written in Python."""
         if configuration.model is not self.model:
             raise ValueError("configuration belongs to a different model than this solver")
-        if Task.revision != self._revision:
-            for index, task in enumerate(self.tasks):
+        revisions = self._revisions
+        for index, task in self._weighted:
+            if task.revision != revisions[index]:
                 self._kernel.set_task_weights(index, task.cost, task.gain, task.lm_damping)
-            self._revision = Task.revision
+                revisions[index] = task.revision
         if not self._targets_ready:
             for task in self.tasks:
-                if not (isinstance(task, DampingTask) or task._has_target):
+                if not task.has_target:
                     raise ValueError(f"{type(task).__name__}: no target set; call set_target first")
             self._targets_ready = True
+        for task, rows, offsets, damping in self._custom_tasks:
+            damping[0] = task.fill_weighted_rows(configuration, rows, offsets)
+        for limit, bounds in self._custom_boxes:
+            read_box(limit, configuration, dt, self._previous_view, bounds)
+        for limit, G, h in self._custom_rows:
+            read_inequalities(limit, configuration, dt, G, h)
