@@ -1,6 +1,8 @@
 // The retargeter's per-sample arithmetic in C++ (retarget/sample_gate.py and retarget/pose_retargeter.py
-// document it and call it): the sample gate's checks, and the engaged map from the stylus pose to the tool
-// target. One call each per cycle instead of some hundred Python float operations.
+// document it and call it): the sample gate's checks, and the pose map from the stylus pose to the tool
+// target — the anchor captured at engagement and the map while following. One call each per cycle instead
+// of some hundred Python float operations. The codes shared with Python (rejection reasons, orientation
+// modes) are exported by name (py::enum_), so reordering an enum cannot remap them.
 
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
@@ -17,11 +19,11 @@ using Input = py::array_t<double, py::array::c_style | py::array::forcecast>;
 
 namespace {
 
-/// Rejection order of retarget.sample_gate (0: admitted).
-enum Rejection : int { kAdmitted = 0, kNonFinite, kOutOfRange, kBadRotation, kStale, kDuplicate };
+/// Why a sample is refused (retarget.sample_gate.Rejection by member name), or ADMITTED.
+enum Rejection : int { kAdmitted, kNonFinite, kOutOfRange, kBadRotation, kStale, kDuplicate };
 
-/// OrientationMode order of retarget.alignment.
-enum Mode : int { kFull = 0, kPosition = 1, kToolAxis = 2 };
+/// retarget.alignment.OrientationMode by member name.
+enum Mode : int { kFull, kPosition, kToolAxis };
 
 constexpr double kParallelEps = 1e-12;  // below this |a × b|², a swing is the identity or a half turn
 
@@ -84,6 +86,28 @@ mat3::Mat3 swing(const mat3::Vec3& a, const mat3::Vec3& b) {
   return r;
 }
 
+/// The anchor of an engagement into ``anchor`` (18): p_m0, p_s0, F = C R_s0 (row-major) and f = C z_s0 with
+/// C = orth(R_m0)ᵀ R_rmᵀ, from the stylus pose (p_m0, R_m0), the alignment R_rm and the measured slave pose
+/// (p_s0, R_s0). Factored so, the FULL map R_t = R_rm (R_m R_m0ᵀ) R_rmᵀ R_s0 costs two products per cycle.
+void engage(const Input& position_in, const Input& rotation_in, const Input& alignment_in,
+            const Input& slave_position_in, const Input& slave_rotation_in, const py::array& anchor_out) {
+  const double* p = values(position_in, 3, "position");
+  const double* r = values(rotation_in, 9, "rotation");
+  const double* align = values(alignment_in, 9, "alignment rotation");
+  const double* slave_p0 = values(slave_position_in, 3, "slave position");
+  const double* slave_r0 = values(slave_rotation_in, 9, "slave rotation");
+  double* anchor = output(anchor_out, 18, "anchor");
+  const mat3::Mat3 master_r0 = mat3::orthonormalize(r);
+  const mat3::Mat3 c = mat3::matmul(mat3::transpose(master_r0.data()).data(), mat3::transpose(align).data());
+  const mat3::Mat3 factor = mat3::matmul(c.data(), slave_r0);
+  const double z0[] = {slave_r0[2], slave_r0[5], slave_r0[8]};
+  const mat3::Vec3 axis_factor = mat3::matvec(c.data(), z0);
+  std::copy_n(p, 3, anchor);
+  std::copy_n(slave_p0, 3, anchor + 3);
+  std::copy(factor.begin(), factor.end(), anchor + 6);
+  std::copy(axis_factor.begin(), axis_factor.end(), anchor + 15);
+}
+
 /// The engaged target, into ``target_position`` (3) and ``target_rotation`` (9, row-major):
 ///
 ///     p_t = p_s0 + s · R_rm · (p_m − p_m0)
@@ -91,8 +115,8 @@ mat3::Mat3 swing(const mat3::Vec3& a, const mat3::Vec3& b) {
 ///     R_t = R_s0                            POSITION
 ///     R_t = swing(z_s0, R_rm · orth(R_m) · f) · R_s0    TOOL_AXIS (f = R_m0ᵀ R_rmᵀ z_s0)
 ///
-/// ``anchor`` holds p_m0, p_s0, F (row-major) and f: 18 values.
-void follow(int mode, const Input& position_in, const Input& rotation_in, const Input& anchor_in,
+/// ``anchor`` holds p_m0, p_s0, F (row-major) and f: 18 values (see engage).
+void follow(Mode mode, const Input& position_in, const Input& rotation_in, const Input& anchor_in,
             const Input& alignment_in, double scale, const Input& slave_rotation_in, const py::array& position_out,
             const py::array& rotation_out) {
   const double* p = values(position_in, 3, "position");
@@ -139,9 +163,24 @@ void swing_into(const Input& a_in, const Input& b_in, const py::array& out) {
 
 PYBIND11_MODULE(_retarget_kernel, m) {
   m.doc() = "The retargeter's per-sample arithmetic (retarget/pose_retargeter.py documents it).";
+  // The codes shared with Python, by name: retarget.sample_gate and retarget.pose_retargeter look each
+  // one up by its name.
+  py::enum_<Rejection>(m, "Rejection", "What rejection returns: ADMITTED, or Rejection by member name.")
+      .value("ADMITTED", kAdmitted)
+      .value("NON_FINITE", kNonFinite)
+      .value("OUT_OF_RANGE", kOutOfRange)
+      .value("BAD_ROTATION", kBadRotation)
+      .value("STALE", kStale)
+      .value("DUPLICATE", kDuplicate);
+  py::enum_<Mode>(m, "OrientationMode", "retarget.alignment.OrientationMode by member name.")
+      .value("FULL", kFull)
+      .value("POSITION", kPosition)
+      .value("TOOL_AXIS", kToolAxis);
   m.def("rejection", &rejection, py::arg("t"), py::arg("last_t"), py::arg("position"), py::arg("rotation"),
         py::arg("joint_angles"), py::arg("max_position_norm"), py::arg("max_joint_angle"),
         py::arg("rotation_tolerance"), py::arg("check_rotation"));
+  m.def("engage", &engage, py::arg("position"), py::arg("rotation"), py::arg("alignment"),
+        py::arg("slave_position"), py::arg("slave_rotation"), py::arg("anchor"));
   m.def("follow", &follow, py::arg("mode"), py::arg("position"), py::arg("rotation"), py::arg("anchor"),
         py::arg("alignment"), py::arg("scale"), py::arg("slave_rotation"), py::arg("target_position"),
         py::arg("target_rotation"));

@@ -33,11 +33,10 @@ from retarget import _retarget_kernel
 from retarget.alignment import FrameAlignment, OrientationMode
 from retarget.clutch import Clutch, ClutchEvent
 from retarget.sample_gate import SampleCounters, SampleGate
-from robots import mat3
 from robots.interfaces import MasterSample
 
-#: The kernel's codes of the orientation modes (retarget/_retarget_kernel.cpp).
-_MODES = {OrientationMode.FULL: 0, OrientationMode.POSITION: 1, OrientationMode.TOOL_AXIS: 2}
+#: The kernel's codes of the orientation modes (retarget/_retarget_kernel.cpp), paired by member name.
+MODES = {mode: _retarget_kernel.OrientationMode.__members__[mode.name] for mode in OrientationMode}
 
 
 @dataclass
@@ -72,11 +71,9 @@ class PoseRetargeter:
         self.clutch = Clutch(gate if gate is not None else SampleGate())
         self.gate = self.clutch.gate
         self.target = PoseTarget()
-        # The anchor, captured at every engagement (see _engage): p_m0, p_s0, C · R_s0 (row-major) and
-        # C · z_s0, with C = R_m0ᵀ · R_rmᵀ; the kernel reads it every cycle.
+        # The anchor, captured by the kernel at every engagement (see _engage) and read by it every cycle
+        # after; nothing follows before the first engagement.
         self._anchor = np.zeros(18)
-        self._anchor[6:15] = mat3.IDENTITY
-        self._anchor[17] = 1.0
         self._slave_R0 = np.eye(3)
 
     @property
@@ -109,18 +106,18 @@ class PoseRetargeter:
         return target
 
     def _engage(self, sample: MasterSample, slave_pose: Pose) -> None:
-        """Capture the anchor. The FULL map factors as R_t = R_rm · R_m · (C · R_s0) with the
-        engagement's C = R_m0ᵀ · R_rmᵀ, and the tool axis it moves z_s0 to as R_rm · R_m · (C · z_s0),
-        so each cycle costs two products."""
+        """Capture the anchor, one kernel call: p_m0, p_s0, C · R_s0 and C · z_s0 with the engagement's
+        C = orth(R_m0)ᵀ · R_rmᵀ. The FULL map factors as R_t = R_rm · R_m · (C · R_s0), and the tool axis
+        it moves z_s0 to as R_rm · R_m · (C · z_s0), so each cycle costs two products."""
         self._slave_R0[:] = slave_pose.rotation
-        master_r0 = mat3.orthonormalize(sample.rotation.ravel().tolist())
-        c = mat3.matmul(mat3.transpose(master_r0), mat3.transpose(self.alignment.rotation_entries))
-        slave_r0 = self._slave_R0.ravel().tolist()
-        anchor = self._anchor
-        anchor[0:3] = sample.position
-        anchor[3:6] = slave_pose.position
-        anchor[6:15] = mat3.matmul(c, slave_r0)
-        anchor[15:18] = mat3.matvec(c, slave_r0[2::3])
+        _retarget_kernel.engage(
+            sample.position,
+            sample.rotation,
+            self.alignment.rotation,
+            slave_pose.position,
+            self._slave_R0,
+            self._anchor,
+        )
         self.target.position[:] = slave_pose.position
         self.target.rotation[:] = slave_pose.rotation
 
@@ -128,7 +125,7 @@ class PoseRetargeter:
         """The engaged map of the module docstring, one kernel call: p_t and R_t into the target."""
         alignment, target = self.alignment, self.target
         _retarget_kernel.follow(
-            _MODES[alignment.orientation_mode],
+            MODES[alignment.orientation_mode],
             sample.position,
             sample.rotation,
             self._anchor,

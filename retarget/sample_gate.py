@@ -112,8 +112,12 @@ class SampleGate:
             self.rotation_tolerance,
             self.check_rotation,
         )
-        return _REJECTIONS[code]
+        return REJECTIONS[code]
 
 
-#: The kernel's codes (retarget/_retarget_kernel.cpp) in Rejection order; 0 admits the sample.
-_REJECTIONS = (None, *Rejection)
+_KERNEL_REJECTIONS = _retarget_kernel.Rejection.__members__
+#: The kernel's codes (retarget/_retarget_kernel.cpp), paired with Rejection by member name; ADMITTED is None.
+REJECTIONS: dict[int, Rejection | None] = {
+    int(_KERNEL_REJECTIONS["ADMITTED"]): None,
+    **{int(_KERNEL_REJECTIONS[reason.name]): reason for reason in Rejection},
+}

@@ -1,6 +1,7 @@
-// 3×3 matrices and 3-vectors for the compiled kernels: the C++ twin of robots/mat3.py and of
-// robots.rotations.rotation_defect, written with the same operations in the same order, so that both
-// sides give the same floats. A matrix is its nine entries row-major, a vector its three entries.
+// 3×3 matrices and 3-vectors for the compiled kernels. A matrix is its nine entries row-major, a vector its
+// three entries. The operations robots/mat3.py (transpose, matvec) and robots.rotations (rotation_defect)
+// also have are written with the same float operations in the same order, and tests/test_mat3.py holds the
+// two sides to the same floats, bit for bit, through robots/_mat3_kernel.cpp.
 #pragma once
 
 #include <array>
@@ -19,6 +20,9 @@ inline Mat3 matmul(const double* a, const double* b) {
           a[6] * b[0] + a[7] * b[3] + a[8] * b[6], a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
           a[6] * b[2] + a[7] * b[5] + a[8] * b[8]};
 }
+
+/// Aᵀ.
+inline Mat3 transpose(const double* a) { return {a[0], a[3], a[6], a[1], a[4], a[7], a[2], a[5], a[8]}; }
 
 /// A · v.
 inline Vec3 matvec(const double* a, const double* v) {

@@ -390,6 +390,33 @@ def test_each_bad_sample_is_rejected_counted_and_leaves_the_target_alone():
     np.testing.assert_allclose(target.position, pose.position + [0.0, 0.0, S * 0.006], atol=1e-15)
 
 
+def test_rejection_codes_and_modes_are_the_kernels_by_name():
+    """The kernel's code for each bad sample is the kernel member named like the Python reason, the gate
+    turns it into that reason, and both sides have the same names (ADMITTED aside), for the rejection
+    reasons and for the orientation modes: reordering an enum on either side cannot remap one."""
+    from retarget import pose_retargeter, sample_gate
+
+    kernel_rejections = _retarget_kernel.Rejection.__members__
+    assert set(kernel_rejections) == {reason.name for reason in Rejection} | {"ADMITTED"}
+    gate = SampleGate()
+    for bad, reason in bad_samples(0.002):
+        code = _retarget_kernel.rejection(
+            bad.t, 0.002, bad.position, bad.rotation, bad.joint_angles, gate.max_position_norm,
+            gate.max_joint_angle, gate.rotation_tolerance, True,
+        )  # fmt: skip
+        assert code == int(kernel_rejections[reason.name])
+        assert sample_gate.REJECTIONS[code] is reason
+    good = sample(0.003)
+    code = _retarget_kernel.rejection(
+        good.t, 0.002, good.position, good.rotation, good.joint_angles, 0.5, 3.0, 1e-4, True
+    )
+    assert code == int(kernel_rejections["ADMITTED"]) and sample_gate.REJECTIONS[code] is None
+    kernel_modes = _retarget_kernel.OrientationMode.__members__
+    assert set(kernel_modes) == {mode.name for mode in OrientationMode}
+    for mode, code in pose_retargeter.MODES.items():
+        assert code is kernel_modes[mode.name]
+
+
 def test_bad_first_samples_never_engage():
     rt = PoseRetargeter()
     pose = slave_pose()
