@@ -391,7 +391,7 @@ def breakdown(steps: int) -> dict[str, float]:
         config, [frame, posture], limits, CollisionAvoidance(ROBOT, [BOX]), regularization=REGULARIZATION
     )
     native_custom = NativeIK(config, [custom_frame, posture], limits, regularization=REGULARIZATION)
-    kernel = native._kernel  # timed bare, once NativeIK has handed it the weights
+    kernel = native.kernel  # timed bare, once NativeIK has handed it the weights
     frame.set_target_from_configuration(config)
     native.solve(config, DT)
     A, b = np.empty((6, 6)), np.empty(6)

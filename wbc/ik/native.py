@@ -189,6 +189,12 @@ class NativeIK:
         )  # fmt: skip
 
     @property
+    def kernel(self) -> _ik_kernel.IKKernel:
+        """The compiled kernel this solver drives, for timing its bare ``solve(q, dt)`` (benchmarks): the
+        solver owns its set-up, so calling anything else on it leaves the solver undefined."""
+        return self._kernel
+
+    @property
     def row_pairs(self) -> np.ndarray:
         """The collision pair (index into ``collision.pairs``) of each of the last step's rows."""
         return np.array(self._kernel.row_pairs(), dtype=np.intp)
