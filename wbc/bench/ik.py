@@ -191,6 +191,19 @@ def placo_runner(targets: Targets, collision: bool) -> tuple[Callable[[int], np.
     return step, state
 
 
+def solve_and_integrate(
+    solve_ik: Callable, configuration, tasks: list, limits: list, state: dict
+) -> np.ndarray:
+    """One pink or mink step (their ``solve_ik`` take the same arguments): daqp, then integrate; a
+    failure is counted and leaves the arm still."""
+    try:
+        velocity = solve_ik(configuration, tasks, DT, solver="daqp", damping=REGULARIZATION, limits=limits)
+        configuration.integrate_inplace(velocity, DT)
+    except Exception:  # noqa: BLE001 — count any failure, keep the arm still
+        state["failed"] += 1
+    return configuration.q
+
+
 def pink_runner(targets: Targets, collision: bool) -> tuple[Callable[[int], np.ndarray], dict]:
     import pink
     from pink.limits import ConfigurationLimit as PinkConfigurationLimit
@@ -209,14 +222,7 @@ def pink_runner(targets: Targets, collision: bool) -> tuple[Callable[[int], np.n
 
     def step(k: int) -> np.ndarray:
         frame.set_target(pin.SE3(targets.rotations[k], targets.positions[k]))
-        try:
-            velocity = pink.solve_ik(
-                configuration, tasks, DT, solver="daqp", damping=REGULARIZATION, limits=limits
-            )
-            configuration.integrate_inplace(velocity, DT)
-        except Exception:  # noqa: BLE001 — count any failure, keep the arm still
-            state["failed"] += 1
-        return configuration.q
+        return solve_and_integrate(pink.solve_ik, configuration, tasks, limits, state)
 
     return step, state
 
@@ -242,14 +248,7 @@ def mink_runner(targets: Targets, collision: bool) -> tuple[Callable[[int], np.n
                 mink.SO3.from_matrix(targets.rotations[k]), targets.positions[k]
             )
         )
-        try:
-            velocity = mink.solve_ik(
-                configuration, tasks, DT, solver="daqp", damping=REGULARIZATION, limits=limits
-            )
-            configuration.integrate_inplace(velocity, DT)
-        except Exception:  # noqa: BLE001 — count any failure, keep the arm still
-            state["failed"] += 1
-        return configuration.q
+        return solve_and_integrate(mink.solve_ik, configuration, tasks, limits, state)
 
     return step, state
 
