@@ -38,6 +38,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -192,7 +193,7 @@ def placo_runner(targets: Targets, collision: bool) -> tuple[Callable[[int], np.
 
 
 def solve_and_integrate(
-    solve_ik: Callable, configuration, tasks: list, limits: list, state: dict
+    solve_ik: Callable, configuration: Any, tasks: list, limits: list, state: dict
 ) -> np.ndarray:
     """One pink or mink step (their ``solve_ik`` take the same arguments): daqp, then integrate; a
     failure is counted and leaves the arm still."""
