@@ -26,6 +26,12 @@ touch it, false (the default) that every link keeps out.
 Invalid content raises :class:`ScenarioError` naming the field, e.g.
 ``master.waypoints[2].t must be ≥ the previous waypoint's t``. Unknown keys are errors too, so a
 typo cannot silently fall back to a default.
+
+Sizes are bounded, so that a typo cannot ask for a run no machine completes or an arm that is not
+watched: ``duration`` ≤ :data:`MAX_DURATION_S` (24 h), at most :data:`MAX_WAYPOINTS` waypoints,
+``network.delay_ms`` and ``network.jitter_ms`` ≤ :data:`MAX_NETWORK_MS` (1 s), the controller's
+``watchdog_s`` ≤ :data:`MAX_WATCHDOG_S` (50 ms: the longest the arm may follow a stale sample) and
+its ``dt`` within [:data:`MIN_DT_S`, :data:`MAX_DT_S`].
 """
 
 from __future__ import annotations
@@ -50,6 +56,11 @@ DEFAULT_DURATION = 8.0
 DEFAULT_ROTATION = ((0.0, 0.0, -1.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
 _SHAPE_SIZES = {"box": 3, "sphere": 1, "cylinder": 2, "capsule": 2}
 _MAX_BUTTONS = 0xFFFF
+MAX_DURATION_S = 24 * 3600.0
+MAX_WAYPOINTS = 100_000
+MAX_NETWORK_MS = 1000.0
+MAX_WATCHDOG_S = 0.05
+MIN_DT_S, MAX_DT_S = 1e-4, 0.05
 
 
 class ScenarioError(ValueError):
@@ -122,8 +133,12 @@ class Scenario:
         controller = top.get("controller", {})
         if not isinstance(controller, dict):
             raise ScenarioError(f"controller must be an object of overrides, got {type(controller).__name__}")
+        _controller_bounds(controller)
+        duration = _number(top.get("duration", DEFAULT_DURATION), "duration", minimum=0.0, strict=True)
+        if duration > MAX_DURATION_S:
+            raise ScenarioError(f"duration must be ≤ {MAX_DURATION_S:.0f} s (24 h), got {duration:g}")
         return cls(
-            duration=_number(top.get("duration", DEFAULT_DURATION), "duration", minimum=0.0, strict=True),
+            duration=duration,
             robot=_robot(top.get("robot", {})),
             master=_master(top.get("master", {})),
             retarget=_retarget(top.get("retarget", {})),
@@ -215,6 +230,8 @@ def _master(data: Any) -> MasterSpec:
     raw = block["waypoints"]
     if not isinstance(raw, list) or not raw:
         raise ScenarioError("master.waypoints must be a non-empty list")
+    if len(raw) > MAX_WAYPOINTS:
+        raise ScenarioError(f"master.waypoints must hold at most {MAX_WAYPOINTS} waypoints, got {len(raw)}")
     waypoints: list[Waypoint] = []
     for i, item in enumerate(raw):
         name = f"master.waypoints[{i}]"
@@ -305,11 +322,24 @@ def _network(data: Any) -> NetworkSpec:
     loss = _number(block.get("loss", 0.0), "network.loss", minimum=0.0)
     if loss >= 1.0:
         raise ScenarioError(f"network.loss must be a probability in [0, 1), got {loss}")
-    return NetworkSpec(
-        delay_ms=_number(block.get("delay_ms", 0.0), "network.delay_ms", minimum=0.0),
-        jitter_ms=_number(block.get("jitter_ms", 0.0), "network.jitter_ms", minimum=0.0),
-        loss=loss,
-    )
+    delays = {}
+    for key in ("delay_ms", "jitter_ms"):
+        delays[key] = _number(block.get(key, 0.0), f"network.{key}", minimum=0.0)
+        if delays[key] > MAX_NETWORK_MS:
+            raise ScenarioError(f"network.{key} must be ≤ {MAX_NETWORK_MS:.0f} ms, got {delays[key]}")
+    return NetworkSpec(delay_ms=delays["delay_ms"], jitter_ms=delays["jitter_ms"], loss=loss)
+
+
+def _controller_bounds(overrides: dict[str, Any]) -> None:
+    """The size bounds on the controller's overrides (the controller checks the rest)."""
+    if "watchdog_s" in overrides:
+        watchdog = _number(overrides["watchdog_s"], "controller.watchdog_s", minimum=0.0, strict=True)
+        if watchdog > MAX_WATCHDOG_S:
+            raise ScenarioError(f"controller.watchdog_s must be ≤ {MAX_WATCHDOG_S} s (50 ms), got {watchdog}")
+    if "dt" in overrides:
+        dt = _number(overrides["dt"], "controller.dt", minimum=0.0, strict=True)
+        if not MIN_DT_S <= dt <= MAX_DT_S:
+            raise ScenarioError(f"controller.dt must be within [{MIN_DT_S}, {MAX_DT_S}] s, got {dt}")
 
 
 # --- field checks -------------------------------------------------------------------------------

@@ -47,9 +47,12 @@ def _key(args: argparse.Namespace) -> bytes | None:
 
 
 def _scenario(args: argparse.Namespace):
-    from sim.scenario import load_scenario
+    from sim.scenario import ScenarioError, load_scenario
 
-    return load_scenario(args.scenario)
+    try:
+        return load_scenario(args.scenario)
+    except (ScenarioError, FileNotFoundError) as error:
+        raise SystemExit(f"teleop: {error}") from None
 
 
 def _print_metrics(metrics: dict, paths: dict[str, Path]) -> None:
