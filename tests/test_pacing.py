@@ -27,21 +27,39 @@ class ScriptedClock:
 
 def test_periods_start_on_schedule_and_overruns_are_counted() -> None:
     clock = ScriptedClock()
-    pacer = RateKeeper(1e-3, clock=clock)
+    work_s: list[float] = []
+    pacer = RateKeeper(1e-3, clock=clock, after_work=work_s.append)
     starts = []
     for k in range(10):
         starts.append(clock.t)
         clock.work(1.5e-3 if k == 4 else 0.4e-3)  # cycle 4 overruns its period
         pacer.wait()
-    assert pacer.misses == 1
-    assert pacer.work_s[4] == pytest.approx(1.5e-3, abs=5e-6)
-    assert max(pacer.work_s[:4] + pacer.work_s[5:]) == pytest.approx(0.4e-3, abs=5e-6)
+    assert pacer.misses == 1 and pacer.cycles == 10
+    assert work_s[4] == pytest.approx(1.5e-3, abs=5e-6)
+    assert max(work_s[:4] + work_s[5:]) == pytest.approx(0.4e-3, abs=5e-6)
     gaps = [b - a for a, b in zip(starts, starts[1:], strict=False)]
     for k, gap in enumerate(gaps):
         if k == 4:
             assert gap == pytest.approx(1.5e-3, abs=5e-6)  # no wait after a miss
         else:
             assert gap == pytest.approx(1e-3, abs=5e-6)  # one period, not a burst of catch-up cycles
+
+
+def test_idle_work_runs_in_the_slack_and_outside_the_work_time() -> None:
+    """Idle work (a recorder flush) runs only when its budget is left before the deadline, after the
+    work was timed; a cycle with too little slack skips it."""
+    clock = ScriptedClock()
+    work_s: list[float] = []
+    idled: list[int] = []
+    pacer = RateKeeper(
+        1e-3, clock=clock, after_work=work_s.append, idle=lambda: idled.append(k) or clock.work(1e-4)
+    )
+    for k in range(6):
+        clock.work(0.9e-3 if k == 2 else 0.4e-3)  # cycle 2 leaves 0.1 ms, under the 0.3 ms budget
+        pacer.wait()
+    assert idled == [0, 1, 3, 4, 5]
+    assert pacer.misses == 0
+    assert max(work_s) == pytest.approx(0.9e-3, abs=5e-6)  # the idle work is not in the work time
 
 
 def test_period_must_be_positive() -> None:

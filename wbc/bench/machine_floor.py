@@ -76,7 +76,8 @@ def run_floor(seconds: float, work_s: float, period: float = 1e-3, kind: str = "
     clock = time.perf_counter
     steps = calibrate_float_work(work_s, clock) if kind == "compute" and work_s > 0 else 0
     steal_before = steal_seconds()
-    pacer = RateKeeper(period, clock)
+    work = np.zeros(cycles)
+    pacer = RateKeeper(period, clock, after_work=lambda seconds: work.__setitem__(pacer.cycles - 1, seconds))
     for _ in range(cycles):
         if kind == "compute":
             float_work(steps)
@@ -86,7 +87,6 @@ def run_floor(seconds: float, work_s: float, period: float = 1e-3, kind: str = "
                 pass
         pacer.wait()
     steal = steal_since(steal_before)
-    work = np.asarray(pacer.work_s)
     stalls = int(np.count_nonzero(work > 2 * period))
     return FloorRun(
         kind,

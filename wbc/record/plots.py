@@ -1,4 +1,9 @@
-"""Pictures of a run: tracking, joints, forces and cycle times (PNG, headless)."""
+"""Pictures of a run: tracking, joints, forces and cycle times (PNG, headless).
+
+The time plots of a long run show every ``stride``-th cycle, at most :data:`MAX_POINTS` per curve
+(a figure 1200 pixels wide shows no more; the title says when cycles were left out); the cycle-time
+histogram counts every cycle.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +15,23 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+#: The most cycles a time plot draws per curve.
+MAX_POINTS = 20_000
+
+
+def decimated(
+    signals: dict[str, np.ndarray], max_points: int = MAX_POINTS
+) -> tuple[dict[str, np.ndarray], int]:
+    """Every ``stride``-th row of each signal (views, no copy) with the smallest stride that leaves at
+    most ``max_points`` rows, and that stride."""
+    n = len(signals["t"])
+    stride = max(1, -(-n // max_points))
+    return {name: values[::stride] for name, values in signals.items()}, stride
+
+
+def _shown(stride: int) -> str:
+    return "" if stride == 1 else f" (every {stride}th cycle shown)"
+
 
 def _shade_engaged(ax: plt.Axes, t: np.ndarray, engaged: np.ndarray) -> None:
     edges = np.flatnonzero(np.diff(np.concatenate([[0], engaged.astype(int), [0]])))
@@ -17,7 +39,7 @@ def _shade_engaged(ax: plt.Axes, t: np.ndarray, engaged: np.ndarray) -> None:
         ax.axvspan(t[start], t[stop - 1], color="tab:green", alpha=0.08, lw=0)
 
 
-def plot_tracking(signals: dict[str, np.ndarray], path: Path) -> None:
+def plot_tracking(signals: dict[str, np.ndarray], path: Path, stride: int = 1) -> None:
     t, engaged = signals["t"][:, 0], signals["engaged"][:, 0] > 0.5
     fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
     for i, (ax, axis) in enumerate(zip(axes[:3], "xyz", strict=True)):
@@ -31,13 +53,13 @@ def plot_tracking(signals: dict[str, np.ndarray], path: Path) -> None:
     axes[3].plot(t, error, "tab:blue", lw=1.0)
     axes[3].set_ylabel("|error| [mm]")
     axes[3].set_xlabel("time [s]  (green: clutch engaged)")
-    fig.suptitle("End-effector target vs actual")
+    fig.suptitle("End-effector target vs actual" + _shown(stride))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def plot_joints(signals: dict[str, np.ndarray], path: Path) -> None:
+def plot_joints(signals: dict[str, np.ndarray], path: Path, stride: int = 1) -> None:
     t = signals["t"][:, 0]
     fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
     for j, ax in enumerate(axes.T.ravel()):
@@ -47,31 +69,37 @@ def plot_joints(signals: dict[str, np.ndarray], path: Path) -> None:
     axes[0, 0].legend(fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
-    fig.suptitle("Joints vs references")
+    fig.suptitle("Joints vs references" + _shown(stride))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def plot_forces(signals: dict[str, np.ndarray], force_scale: float, rotation: np.ndarray, path: Path) -> None:
+def plot_forces(
+    signals: dict[str, np.ndarray], force_scale: float, rotation: np.ndarray, path: Path, stride: int = 1
+) -> None:
+    """The true contact force (a simulated arm's; else the wrist sensor's ``wrench``) against what the
+    slave commands the Touch and, where the master ran in the same process, what the Touch rendered."""
     t = signals["t"][:, 0]
-    contact = signals["contact_force"]
+    contact = signals["contact_force"] if "contact_force" in signals else signals["wrench"][:, :3]
+    label = "|contact force| at the tool" if "contact_force" in signals else "|wrist sensor force|"
     expected = force_scale * contact @ rotation
-    command, rendered = signals["master_command"], signals["master_force"]
+    command, rendered = signals["master_command"], signals.get("master_force")
     fig, axes = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
-    axes[0].plot(t, np.linalg.norm(contact, axis=1), "tab:red", lw=1.0, label="|contact force| at the tool")
+    axes[0].plot(t, np.linalg.norm(contact, axis=1), "tab:red", lw=1.0, label=label)
     axes[0].set_ylabel("slave [N]")
     axes[0].legend(fontsize=8)
     for i, axis in enumerate("xyz"):
         axes[1].plot(t, expected[:, i], "--", lw=1.2, color=f"C{i}", label=f"scale x contact, Touch {axis}")
         axes[1].plot(t, command[:, i], lw=1.0, color=f"C{i}", label=f"commanded to Touch, {axis}")
-        axes[1].plot(
-            t, rendered[:, i], lw=0.5, color=f"C{i}", alpha=0.35, label=f"rendered (passivity), {axis}"
-        )
+        if rendered is not None:
+            axes[1].plot(
+                t, rendered[:, i], lw=0.5, color=f"C{i}", alpha=0.35, label=f"rendered (passivity), {axis}"
+            )
     axes[1].set_ylabel("master [N]")
     axes[1].set_xlabel("time [s]")
     axes[1].legend(fontsize=7, ncol=3)
-    fig.suptitle(f"Contact force vs reflected force (force scale {force_scale:g})")
+    fig.suptitle(f"Contact force vs reflected force (force scale {force_scale:g})" + _shown(stride))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -103,10 +131,13 @@ def plot_cycle_times(signals: dict[str, np.ndarray], period_s: float, path: Path
 def plot_run(
     signals: dict[str, np.ndarray], out: Path, force_scale: float, rotation: np.ndarray, period_s: float
 ) -> list[Path]:
-    """All four pictures into ``out``; returns their paths."""
+    """All four pictures into ``out`` (none for a run that recorded no cycle); returns their paths."""
+    if len(signals["t"]) == 0:
+        return []
     paths = [out / "tracking.png", out / "joints.png", out / "forces.png", out / "cycle_times.png"]
-    plot_tracking(signals, paths[0])
-    plot_joints(signals, paths[1])
-    plot_forces(signals, force_scale, rotation, paths[2])
+    shown, stride = decimated(signals)
+    plot_tracking(shown, paths[0], stride)
+    plot_joints(shown, paths[1], stride)
+    plot_forces(shown, force_scale, rotation, paths[2], stride)
     plot_cycle_times(signals, period_s, paths[3])
     return paths

@@ -13,15 +13,19 @@ simulated hand therefore stays on the wall clock, as a person's hand would.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
+from pathlib import Path
 
 import numpy as np
 
@@ -30,6 +34,8 @@ from robots.interfaces import MasterDevice, MasterSample
 from sim.network import ImpairedLink, NetworkConfig
 from sim.touch_sim import SimulatedTouch, Waypoint
 from wbc.link.udp import UdpLink
+from wbc.record.recorder import Recorder, read_recording
+from wbc.runtime.pacing import IDLE_BUDGET_S
 
 #: The master stops rendering a force that has not been refreshed for this long (s).
 FORCE_TIMEOUT_S = 0.02
@@ -84,9 +90,10 @@ class MasterStation:
 @dataclass(frozen=True)
 class MasterJob:
     """What the master process needs: the operator script, the slave's address, the control period,
-    whether the passivity controller acts, the link's impairments and packet age limit, and the most
+    whether the passivity controller acts, the link's impairments and packet age limit, the most
     cycles it may run (it runs until stopped; the slave's loop, which does not catch up after a
-    deadline miss, ends a little after its nominal duration)."""
+    deadline miss, ends a little after its nominal duration), and the file it streams its recording
+    to (:class:`~wbc.record.recorder.Recorder`; a temporary file when None)."""
 
     waypoints: tuple[Waypoint, ...]
     peer: tuple[str, int]
@@ -95,6 +102,7 @@ class MasterJob:
     network: NetworkConfig
     max_age: float
     cycles: int
+    record_path: str | None = None
 
 
 @dataclass
@@ -111,7 +119,12 @@ class MasterRecord:
 
     def at(self, elapsed: np.ndarray) -> dict[str, np.ndarray]:
         """The master's signals as the slave saw them: at each slave cycle's start (s after t₀), the
-        newest master cycle begun by then (sample and hold)."""
+        newest master cycle begun by then (sample and hold; NaN if the master ran no cycle)."""
+        if len(self.energy) == 0:
+            return {
+                "master_force": np.full((len(elapsed), 3), np.nan),
+                "po_energy": np.full((len(elapsed), 1), np.nan),
+            }
         index = np.clip(np.floor(elapsed / self.dt).astype(int), 0, len(self.energy) - 1)
         return {"master_force": self.rendered[index], "po_energy": self.energy[index, None]}
 
@@ -122,11 +135,17 @@ class MasterProcess:
     Construction starts the process and returns once its link is open; :meth:`start` gives it the
     time t₀ (``time.monotonic``) of cycle 0; :meth:`check` raises if the child has failed since (cheap
     enough to call every hundred cycles); :meth:`stop` ends it after its current cycle and returns
-    the :class:`MasterRecord`. A failure in the child is raised here as a RuntimeError with its
-    traceback.
+    the :class:`MasterRecord`, its signals mapped from the child's recording (``job.record_path``).
+    A failure in the child is raised here as a RuntimeError with its traceback. The child ignores
+    SIGINT: a Ctrl-C in the terminal reaches the whole process group, and the parent ends the child.
     """
 
     def __init__(self, job: MasterJob) -> None:
+        self._scratch: Path | None = None  # the recording's folder when the job names none
+        if job.record_path is None:
+            self._scratch = Path(tempfile.mkdtemp(prefix="wbc-master-"))
+            job = dataclasses.replace(job, record_path=str(self._scratch / "master.f64"))
+        self._job = job
         # A fresh interpreter (``python -m wbc.runtime.master_station``), not a fork of one holding MuJoCo
         # and EGL, nor multiprocessing's spawn, which re-runs the caller's main script; it talks over a
         # socket pair.
@@ -150,16 +169,22 @@ class MasterProcess:
 
     def stop(self) -> MasterRecord:
         self._connection.send(None)
-        record = self._expect("record", START_TIMEOUT_S)
+        late, activations = self._expect("record", START_TIMEOUT_S)
         self._process.wait(timeout=5.0)
-        return record
+        signals = read_recording(Path(self._job.record_path))
+        return MasterRecord(
+            self._job.dt, signals["master_force"], signals["po_energy"][:, 0], late, activations
+        )
 
     def close(self) -> None:
-        """Stop the child if it still runs (idempotent)."""
+        """Stop the child if it still runs and remove a recording folder of its own (idempotent; the
+        arrays of a returned :class:`MasterRecord` stay mapped)."""
         if self._process.poll() is None:
             self._process.terminate()
             self._process.wait(timeout=5.0)
         self._connection.close()
+        if self._scratch is not None:
+            shutil.rmtree(self._scratch, ignore_errors=True)
 
     def _expect(self, what: str, timeout: float):
         try:
@@ -186,33 +211,39 @@ def _serve(job: MasterJob, connection: Connection) -> None:
         touch = SimulatedTouch(job.waypoints)
         link = ImpairedLink(UdpLink.master_end(job.peer, max_age=job.max_age), job.network)
         station = MasterStation(touch, link, job.dt, job.passivity, advance=touch.step)
-        rendered, energy = np.zeros((job.cycles, 3)), np.zeros(job.cycles)
+        recorder = Recorder(Path(job.record_path) if job.record_path is not None else None)
+        recorder.bind("master_force", station.rendered)
+        recorder.bind_scalar("po_energy", lambda: station.passivity.energy)
+        recorder.allocate()
         connection.send(("ready", None))
         t0 = connection.recv()
         late = 0
         clock, dt = time.monotonic, job.dt
-        cycles = job.cycles
+        stopped = False
         for k in range(job.cycles):
             if connection.poll():
-                cycles = k
+                stopped = True
                 break
             due = t0 + k * dt
             now = clock()
             if now < due:
-                time.sleep(due - now)
+                if due - now >= IDLE_BUDGET_S:  # write a block of the recording in the slack
+                    recorder.flush_block()
+                    now = clock()
+                if now < due:
+                    time.sleep(due - now)
                 now = clock()
             elif now > due + dt:
                 late += 1
             station.tick(now)
-            rendered[k] = station.rendered
-            energy[k] = station.passivity.energy
+            recorder.record()
         touch.close()
         link.close()
+        recorder.close()
         activations = station.passivity.counters.activations
-        if cycles == job.cycles:
+        if not stopped:
             connection.recv()  # the stop
-        record = MasterRecord(dt, rendered[:cycles], energy[:cycles], late, activations)
-        connection.send(("record", record))
+        connection.send(("record", (late, activations)))
     except BaseException:  # noqa: BLE001 — whatever stops the child is reported to the parent
         connection.send(("error", traceback.format_exc()))
     finally:
@@ -220,6 +251,9 @@ def _serve(job: MasterJob, connection: Connection) -> None:
 
 
 if __name__ == "__main__":  # the child of MasterProcess: its end of the socket pair is argv[1]
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent ends the child (class docstring)
     from wbc.runtime import (
         master_station,
     )  # the package's classes, not __main__'s, so the parent can unpickle them

@@ -3,18 +3,21 @@
 ``teleop master`` runs :func:`run_master` (a Touch or the simulated Touch, sending to the slave);
 ``teleop slave`` runs :func:`run_slave` (the controller and the MuJoCo or HEBI arm). Each is paced at
 the control rate and stops cleanly on SIGINT/SIGTERM; the slave then writes ``metrics.json`` with the
-packet counters into its output folder.
+packet counters and ``log.mcap`` into its output folder (and appends to a LeRobot dataset if asked).
+
+Nothing grows with the run: the slave records every cycle into the bounded ring of a
+:class:`~wbc.record.recorder.Recorder` that streams to disk in the slack of each period, and its
+statistics are computed from that recording after the loop; the master keeps only counters.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import signal
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -25,36 +28,28 @@ from sim.touch_sim import SimulatedTouch
 from sim.world import MujocoWorld, Table
 from wbc.control.controller import TeleopController
 from wbc.link.udp import AgeCheck, UdpLink
+from wbc.record.log import write_log
+from wbc.record.recorder import Recorder, layout_path
 from wbc.runtime.master_station import MasterStation
 from wbc.runtime.pacing import RateKeeper
-from wbc.runtime.session import SlaveStation, controller_settings, table_obstacle
+from wbc.runtime.session import RECORDING, SlaveStation, bind_signals, controller_settings, table_obstacle
+from wbc.runtime.stop import StopRequest, stop_on_signals
+
+if TYPE_CHECKING:
+    from wbc.record.dataset import DatasetRequest
 
 
-class _Stop:
-    """Set by SIGINT/SIGTERM; the loops poll it once per cycle."""
-
-    def __init__(self) -> None:
-        self.requested = False
-
-    def __call__(self, signum: int, frame: object) -> None:
-        self.requested = True
-
-
-@contextmanager
-def _stop_on_signals() -> Iterator[_Stop]:
-    stop = _Stop()
-    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield stop
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-
-def _run_paced(tick, dt: float, duration: float | None, stop: _Stop) -> int:
+def _run_paced(
+    tick,
+    dt: float,
+    duration: float | None,
+    stop: StopRequest,
+    after_work: Callable[[float], object] | None = None,
+    idle: Callable[[], object] | None = None,
+) -> int:
     """Call ``tick(now)`` every ``dt`` until ``duration`` has elapsed or a stop is requested; returns
-    the number of deadline misses."""
-    pacer = RateKeeper(dt)
+    the number of deadline misses (``after_work`` and ``idle`` as in :class:`RateKeeper`)."""
+    pacer = RateKeeper(dt, after_work=after_work, idle=idle)
     end = math.inf if duration is None else time.monotonic() + duration
     while not stop.requested and (now := time.monotonic()) < end:
         tick(now)
@@ -88,7 +83,7 @@ def run_master(
     else:
         raise ValueError(f"unknown master device {device!r}; use 'touch' or 'sim'")
     station = MasterStation(touch, link, settings.dt, settings.passivity, advance=advance)
-    with _stop_on_signals() as stop:
+    with stop_on_signals() as stop:
         try:
             misses = _run_paced(station.tick, settings.dt, duration, stop)
         finally:
@@ -105,12 +100,15 @@ def run_slave(
     out_dir: Path | None = None,
     duration: float | None = None,
     remote: bool = False,
+    dataset: DatasetRequest | None = None,
 ) -> dict:
-    """Serve the master on ``listen`` until the duration ends or a signal arrives; writes metrics.json."""
+    """Serve the master on ``listen`` until the duration ends or a signal arrives; writes metrics.json
+    and log.mcap into ``out_dir`` and appends the session to ``dataset`` when given."""
     robot = load_robot()
     settings = controller_settings(scenario)
     table = Table()
     arm: Backend
+    world: MujocoWorld | None = None
     if backend == "mujoco":
         world = MujocoWorld(scenario.obstacles, control_dt=settings.dt, table=table)
         world.reset(np.array(scenario.robot.q0))
@@ -126,26 +124,41 @@ def run_slave(
     age = AgeCheck.ECHO if remote else AgeCheck.SAME_HOST
     link = UdpLink.slave_end(host=listen[0], port=listen[1], key=key, age_check=age)
     station = SlaveStation(controller, arm, link, advance=advance)
-    cycle_us: list[float] = []
+    recorder = Recorder(out_dir / RECORDING if out_dir is not None else None)
+    elapsed = np.zeros(1)
+    loop_us = np.zeros(1)
+    bind_signals(recorder, station, None, world, elapsed)
+    recorder.bind_late("loop_us", loop_us)
+    recorder.allocate()
 
     def tick(now: float) -> None:
+        elapsed[0] = now - start
         station.tick(now)
-        cycle_us.append(float(controller.output.compute_us[0]))
+        if world is not None:
+            world.contact_wrench()
+        recorder.record()
+
+    def after_work(work_s: float) -> None:
+        loop_us[0] = 1e6 * work_s
+        recorder.complete()
 
     station.start()
     start = time.monotonic()
-    with _stop_on_signals() as stop:
+    with stop_on_signals() as stop:
         try:
-            misses = _run_paced(tick, settings.dt, duration, stop)
+            misses = _run_paced(tick, settings.dt, duration, stop, after_work, recorder.flush_block)
         finally:
+            recorder.close()
             arm.close()
             link.close()
-    cycles = np.array(cycle_us) if cycle_us else np.zeros(1)
+    wall = time.monotonic() - start
+    signals = recorder.series()
+    cycles = signals["cycle_us"][:, 0] if len(signals["t"]) else np.zeros(1)
     counters = link.counters
     metrics = {
         "backend": backend,
-        "duration_s": time.monotonic() - start,
-        "cycles": len(cycle_us),
+        "duration_s": wall,
+        "cycles": recorder.count,
         "cycle_median_us": float(np.median(cycles)),
         "cycle_p99_us": float(np.percentile(cycles, 99)),
         "deadline_misses": misses,
@@ -156,8 +169,18 @@ def run_slave(
         "rejected_by_reason": {reason.value: n for reason, n in counters.rejected.items() if n},
         "watchdog_trips": controller.counters.watchdog_trips,
         "engagements": controller.retargeter.counters.engagements,
+        "recorder_forced_flushes": recorder.forced_flushes,
     }
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+        log_metrics = metrics | {
+            "force_scale": settings.force_scale,
+            "rotation": settings.rotation_matrix.ravel().tolist(),
+        }
+        write_log(out_dir / "log.mcap", signals, log_metrics)
+        (out_dir / RECORDING).unlink(missing_ok=True)  # log.mcap now holds it
+        layout_path(out_dir / RECORDING).unlink(missing_ok=True)
+    if dataset is not None:
+        metrics["dataset"] = str(dataset.append_recorded(scenario, signals, settings.dt))
     return metrics

@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -41,10 +42,14 @@ from wbc.record.clearance import SelfClearance
 from wbc.record.log import write_log
 from wbc.record.metrics import compute_metrics
 from wbc.record.plots import plot_run
-from wbc.record.recorder import Recorder
+from wbc.record.recorder import Recorder, layout_path
 from wbc.runtime.master_station import MasterJob, MasterProcess, MasterRecord, MasterStation
 from wbc.runtime.pacing import RateKeeper
 from wbc.runtime.steal import steal_seconds, steal_since
+from wbc.runtime.stop import stop_on_signals
+
+if TYPE_CHECKING:
+    from wbc.record.dataset import DatasetRequest
 
 #: A paced run's cycle 0 starts this long after the master process is told to go (s), so both are ready.
 START_DELAY_S = 0.05
@@ -52,6 +57,8 @@ START_DELAY_S = 0.05
 #: before the loop: seeded at the start of the delay instead, cycle 0 took 15–25 % longer (median of 8
 #: runs, four times), the caches having cooled over the wait.
 SEED_LEAD_S = 0.005
+#: The stream of recorded cycles in the output folder while a run lasts (log.mcap replaces it).
+RECORDING = "recording.f64"
 # The status bits as plain ints: combining IntFlag members costs microseconds per cycle.
 _ENGAGED, _WATCHDOG_TRIPPED, _FORCE_FEEDBACK = (
     int(Status.ENGAGED),
@@ -138,13 +145,15 @@ class SimRun:
     paths: dict[str, Path] = field(default_factory=dict)
 
 
-def _bind_signals(
+def bind_signals(
     recorder: Recorder,
     slave: SlaveStation,
     master: MasterStation | None,
-    world: MujocoWorld,
+    world: MujocoWorld | None,
     t: np.ndarray,
 ) -> None:
+    """Bind the session's signals (:mod:`wbc.record.metrics` names them): the slave station's, the
+    true contact force when the arm is simulated (``world``), the master's when it runs here."""
     out = slave.controller.output
     reference = slave.controller.smoother.reference
     state = slave.backend.read()  # the backend refills this same object every cycle
@@ -164,7 +173,8 @@ def _bind_signals(
     recorder.bind("hold", out.flags[1:2])
     recorder.bind("ik_ok", out.flags[2:3])
     recorder.bind("wrench", out.wrench)
-    recorder.bind("contact_force", world.contact_wrench()[:3])
+    if world is not None:
+        recorder.bind("contact_force", world.contact_wrench()[:3])
     recorder.bind("cycle_us", out.compute_us)
     recorder.bind("stage_us", out.stage_us)
     recorder.bind("master_command", out.master_force)  # what the slave commands the Touch to render
@@ -181,8 +191,16 @@ def run_sim(
     video: bool = False,
     progress: bool = True,
     robot: RobotModel | None = None,
+    dataset: DatasetRequest | None = None,
 ) -> SimRun:
-    """The simulated session end to end (module docstring); writes outputs when ``out_dir`` is given."""
+    """The simulated session end to end (module docstring); writes outputs when ``out_dir`` is given
+    and appends the run to a LeRobot dataset when ``dataset`` is.
+
+    Every cycle is recorded into the bounded ring of a :class:`~wbc.record.recorder.Recorder` that
+    streams to disk (``out_dir/recording.f64``, else a temporary file), so memory does not grow with
+    the duration; SIGINT or SIGTERM ends the loop after the current cycle and everything recorded
+    until then is evaluated and written, as at the end of the scenario.
+    """
     robot = robot if robot is not None else load_robot()
     settings = controller_settings(scenario)
     dt = settings.dt
@@ -208,74 +226,87 @@ def run_sim(
         master_link = ImpairedLink(master_end, net)
         master = MasterStation(touch, master_link, dt, settings.passivity, advance=touch.step)
     else:
-        capacity = 2 * n_cycles + 1000  # the slave's loop lags the master's clock by its deadline misses
+        cycles = 2 * n_cycles + 1000  # the slave's loop lags the master's clock by its deadline misses
         waypoints = tuple(scenario.master.waypoints)
-        job = MasterJob(waypoints, slave_end.address, dt, settings.passivity, net, max_age, capacity)
+        job = MasterJob(waypoints, slave_end.address, dt, settings.passivity, net, max_age, cycles)
 
-    recorder = Recorder(n_cycles)
-    _bind_signals(recorder, slave, master, world, sim_time)
+    recorder = Recorder(out_dir / RECORDING if out_dir is not None else None)
+    bind_signals(recorder, slave, master, world, sim_time)
+    cycle_start = np.zeros(1)  # paced: each cycle's start, s after cycle 0's
+    loop_us = np.zeros(1)  # paced: each loop iteration's work, known after its row is recorded
+    if not fast:
+        recorder.bind("elapsed", cycle_start)
+        recorder.bind_late("loop_us", loop_us)
     recorder.allocate()
-    elapsed = np.zeros(n_cycles)  # paced: each cycle's start, s after cycle 0's
+
+    def after_work(work_s: float) -> None:
+        loop_us[0] = 1e6 * work_s
+        recorder.complete()
 
     bar = _progress(n_cycles, progress)
     pacer = None
     steal_before = None  # paced runs: the hypervisor's steal time when the loop starts
     start = clock()
     record: MasterRecord | None = None
-    try:
-        if job is not None:
-            master_process = MasterProcess(job)
-            start = clock() + START_DELAY_S
-            master_process.start(start)
-            while clock() < start - SEED_LEAD_S:
-                pass
-            slave.start()
-            steal_before = steal_seconds()
-            while clock() < start:
-                pass
-            pacer = RateKeeper(dt)
-        else:
-            slave.start()
-        for k in range(n_cycles):
-            sim_time[0] = k * dt
-            if master is not None:
-                master.tick(sim_time[0])
-                slave.tick(sim_time[0])
+    with stop_on_signals() as stop:
+        try:
+            if job is not None:
+                master_process = MasterProcess(job)
+                start = clock() + START_DELAY_S
+                master_process.start(start)
+                while clock() < start - SEED_LEAD_S:
+                    pass
+                slave.start()
+                steal_before = steal_seconds()
+                while clock() < start:
+                    pass
+                pacer = RateKeeper(dt, after_work=after_work, idle=recorder.flush_block)
             else:
-                now = clock()
-                elapsed[k] = now - start
-                slave.tick(now)
-            world.contact_wrench()
-            recorder.record()
-            if k % 100 == 99:
-                if bar is not None:
-                    bar.update(100)
-                if master_process is not None:
-                    master_process.check()
-            if pacer is not None:
-                pacer.wait()
-        wall = clock() - start  # the loop's, before the master's hand-over and the clearances
-        steal = steal_since(steal_before)
-        if master_process is not None:
-            record = master_process.stop()
-        distances = clearances(world, robot, scenario.obstacles, recorder.series()["q"])
-    finally:
-        if bar is not None:
-            bar.close()
-        if master is not None:
-            master.device.close()
-            master.link.close()
-        if master_process is not None:
-            master_process.close()
-        slave.link.close()
-        world.close()
+                slave.start()
+            for k in range(n_cycles):
+                if stop.requested:
+                    break
+                sim_time[0] = k * dt
+                if master is not None:
+                    master.tick(sim_time[0])
+                    slave.tick(sim_time[0])
+                else:
+                    now = clock()
+                    cycle_start[0] = now - start
+                    slave.tick(now)
+                world.contact_wrench()
+                recorder.record()
+                if k % 100 == 99:
+                    if bar is not None:
+                        bar.update(100)
+                    if master_process is not None:
+                        master_process.check()
+                if pacer is not None:
+                    pacer.wait()
+                else:
+                    recorder.flush_block()
+            wall = clock() - start  # the loop's, before the master's hand-over and the clearances
+            steal = steal_since(steal_before)
+            if master_process is not None:
+                record = master_process.stop()
+            signals = recorder.series()
+            distances = clearances(world, robot, scenario.obstacles, signals["q"])
+        finally:
+            recorder.close()
+            if bar is not None:
+                bar.close()
+            if master is not None:
+                master.device.close()
+                master.link.close()
+            if master_process is not None:
+                master_process.close()
+            slave.link.close()
+            world.close()
 
-    signals = recorder.series()
     signals.update(distances)
+    elapsed = signals.pop("elapsed", None)
     if record is not None:
-        signals.update(record.at(elapsed[: len(signals["t"])]))
-    if pacer is not None and len(pacer.work_s) == len(signals["t"]):
-        signals["loop_us"] = 1e6 * np.asarray(pacer.work_s)[:, None]  # each iteration's whole work
+        signals.update(record.at(elapsed[:, 0]))
     metrics = compute_metrics(
         signals,
         controller.limits,
@@ -305,12 +336,18 @@ def run_sim(
         retarget_rejections=controller.retargeter.counters.rejected,
         passivity_activations=activations,
         min_passivity_energy_j=float(np.min(signals["po_energy"])) if len(signals["t"]) else 0.0,
+        recorder_forced_flushes=recorder.forced_flushes,
+        stopped_by_signal=stop.signal is not None,
     )
     run = SimRun(metrics, signals)
     if out_dir is not None:
         run.paths = write_outputs(out_dir, signals, metrics, settings, dt)
         if video:
             run.paths["video"] = render_video(world, signals, out_dir)
+        (out_dir / RECORDING).unlink(missing_ok=True)  # log.mcap now holds it (the views stay mapped)
+        layout_path(out_dir / RECORDING).unlink(missing_ok=True)
+    if dataset is not None:
+        run.paths["dataset"] = dataset.append(world.model, signals, dt)
     return run
 
 
