@@ -109,6 +109,8 @@ def _slave(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     if args.which == "ik":
         from wbc.bench.ik import main as bench_main
+    elif args.which == "memory":
+        from wbc.bench.memory import main as bench_main
     else:
         from wbc.bench.cycle import main as bench_main
     return bench_main(args.rest)
@@ -198,9 +200,10 @@ def build_parser() -> argparse.ArgumentParser:
     slave.set_defaults(run=_slave)
 
     bench = sub.add_parser(
-        "bench", help="benchmarks: `ik` (QP IK vs placo/pink/mink) or `cycle` (full cycle)"
+        "bench",
+        help="benchmarks: `ik` (QP IK vs placo/pink/mink), `cycle` (full cycle) or `memory` (RSS slope)",
     )
-    bench.add_argument("which", choices=("ik", "cycle"))
+    bench.add_argument("which", choices=("ik", "cycle", "memory"))
     bench.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see its --help)")
     bench.set_defaults(run=_bench)
 
@@ -217,7 +220,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return args.run(args)
+    try:
+        return args.run(args)
+    except KeyboardInterrupt:  # SIGINT before a run's loop took it over (set-up) or during a second one
+        print("teleop: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
