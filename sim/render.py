@@ -1,4 +1,5 @@
-"""Offscreen pictures of a MuJoCo world: PNG frames, or an MP4 when ``ffmpeg`` is on PATH.
+"""Offscreen pictures of a MuJoCo world: PNG frames, or an MP4 when ``ffmpeg`` is on PATH; and the
+dataset's cameras (:class:`CameraRig`): a fixed scene camera and a wrist camera on the flange.
 
 Rendering uses :class:`mujoco.Renderer`, which needs an OpenGL context; on a machine without a display
 set ``MUJOCO_GL=egl`` (GPU or Mesa EGL) before MuJoCo is imported.
@@ -11,10 +12,14 @@ import shutil
 import struct
 import subprocess
 import zlib
+from collections.abc import Sequence
 from pathlib import Path
 
 import mujoco
 import numpy as np
+
+from robots import a2085
+from robots.obstacles import Obstacle
 
 
 def write_png(path: Path, rgb: np.ndarray) -> None:
@@ -116,3 +121,74 @@ class FrameRecorder:
             self._ffmpeg = None
         self.renderer.close()
         return self.paths
+
+
+#: The dataset's cameras, in the order of their features.
+CAMERAS = ("scene", "wrist")
+#: Wrist camera on the flange (``a2085.EE_FRAME``, m, flange axes): 7 cm to the side of the tool axis
+#: and 4 cm behind the flange, looking at a point 10 cm beyond the tool tip on the tool axis.
+WRIST_CAMERA_POS = (0.07, 0.0, -0.04)
+WRIST_CAMERA_TARGET = (0.0, 0.0, a2085.TOOL_TIP_OFFSET + 0.10)
+WRIST_CAMERA_FOVY_DEG = 70.0
+
+
+def look_at_quat(position: Sequence[float], target: Sequence[float], up: Sequence[float]) -> np.ndarray:
+    """The quaternion (w, x, y, z) of a MuJoCo camera at ``position`` looking at ``target`` with image
+    up toward ``up`` (all in the parent frame): a camera looks along its −z, image up is its +y."""
+    forward = np.asarray(target, float) - np.asarray(position, float)
+    z = -forward / np.linalg.norm(forward)
+    x = np.cross(np.asarray(up, float), z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.column_stack([x, y, z]).reshape(-1))
+    return quat
+
+
+def add_wrist_camera(spec: mujoco.MjSpec) -> None:
+    """Add the wrist camera (named ``wrist``) to the flange body of a scene spec."""
+    camera = spec.body(a2085.EE_FRAME).add_camera(name="wrist")
+    camera.pos = WRIST_CAMERA_POS
+    camera.quat = look_at_quat(WRIST_CAMERA_POS, WRIST_CAMERA_TARGET, up=(0.0, 0.0, -1.0))
+    camera.fovy = WRIST_CAMERA_FOVY_DEG
+
+
+class CameraRig:
+    """Renders the arm of the scene (``obstacles`` on the default table) at given joint positions,
+    from each of :data:`CAMERAS`: the scene camera is :func:`default_camera`, the wrist camera rides
+    on the flange. Only the kinematics are computed (``mj_kinematics``): a picture shows exactly the
+    configuration it is given, not a simulated step. Images are ``height × width × 3`` uint8."""
+
+    def __init__(self, obstacles: Sequence[Obstacle] = (), width: int = 320, height: int = 240) -> None:
+        from sim.world import scene_spec
+
+        if width <= 0 or height <= 0 or width % 2 or height % 2:
+            raise ValueError(f"image size must be positive and even (video), got {width}×{height}")
+        spec = scene_spec(tuple(obstacles))
+        add_wrist_camera(spec)
+        self.model = spec.compile()
+        self.model.vis.global_.offwidth = max(width, self.model.vis.global_.offwidth)
+        self.model.vis.global_.offheight = max(height, self.model.vis.global_.offheight)
+        self.data = mujoco.MjData(self.model)
+        self.width, self.height = width, height
+        self._qpos = np.array([self.model.joint(name).qposadr[0] for name in a2085.JOINT_NAMES])
+        self._renderer = mujoco.Renderer(self.model, height, width)
+        self._cameras = {"scene": default_camera(), "wrist": "wrist"}
+        self.names = CAMERAS
+
+    def place(self, q: np.ndarray) -> None:
+        self.data.qpos[self._qpos] = q
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_camlight(self.model, self.data)
+
+    def render(self, camera: str) -> np.ndarray:
+        """The picture from ``camera`` of the configuration last placed (the renderer's buffer).
+        Shadows and reflections are off: with Mesa's software renderer they cost 15× the picture."""
+        self._renderer.update_scene(self.data, self._cameras[camera])
+        flags = self._renderer.scene.flags
+        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+        return self._renderer.render()
+
+    def close(self) -> None:
+        self._renderer.close()

@@ -32,7 +32,14 @@ from wbc.record.log import write_log
 from wbc.record.recorder import Recorder, layout_path
 from wbc.runtime.master_station import MasterStation
 from wbc.runtime.pacing import RateKeeper
-from wbc.runtime.session import RECORDING, SlaveStation, bind_signals, controller_settings, table_obstacle
+from wbc.runtime.session import (
+    RECORDING,
+    SlaveStation,
+    append_to_dataset,
+    bind_signals,
+    controller_settings,
+    table_obstacle,
+)
 from wbc.runtime.stop import StopRequest, stop_on_signals
 
 if TYPE_CHECKING:
@@ -177,10 +184,11 @@ def run_slave(
         log_metrics = metrics | {
             "force_scale": settings.force_scale,
             "rotation": settings.rotation_matrix.ravel().tolist(),
+            "scenario": scenario.to_dict(),
         }
         write_log(out_dir / "log.mcap", signals, log_metrics)
         (out_dir / RECORDING).unlink(missing_ok=True)  # log.mcap now holds it
         layout_path(out_dir / RECORDING).unlink(missing_ok=True)
     if dataset is not None:
-        metrics["dataset"] = str(dataset.append_recorded(scenario, signals, settings.dt))
+        metrics["dataset"] = str(append_to_dataset(dataset, signals, scenario.obstacles))
     return metrics

@@ -341,14 +341,28 @@ def run_sim(
     )
     run = SimRun(metrics, signals)
     if out_dir is not None:
-        run.paths = write_outputs(out_dir, signals, metrics, settings, dt)
+        run.paths = write_outputs(out_dir, signals, metrics, settings, dt, scenario)
         if video:
             run.paths["video"] = render_video(world, signals, out_dir)
         (out_dir / RECORDING).unlink(missing_ok=True)  # log.mcap now holds it (the views stay mapped)
         layout_path(out_dir / RECORDING).unlink(missing_ok=True)
     if dataset is not None:
-        run.paths["dataset"] = dataset.append(world.model, signals, dt)
+        run.paths["dataset"] = append_to_dataset(dataset, signals, scenario.obstacles)
     return run
+
+
+def append_to_dataset(
+    request: DatasetRequest, signals: dict[str, np.ndarray], obstacles: tuple[Obstacle, ...]
+) -> Path:
+    """Append a recorded run to a LeRobot dataset, its pictures rendered from the recorded joint
+    positions in the scenario's scene (:class:`sim.render.CameraRig`), after the run."""
+    from sim.render import CameraRig
+
+    cameras = CameraRig(obstacles, request.width, request.height)
+    try:
+        return request.append(signals, cameras)
+    finally:
+        cameras.close()
 
 
 def clearances(
@@ -382,9 +396,16 @@ def loop_statistics(work: np.ndarray, period: float) -> dict[str, float | int]:
 
 
 def write_outputs(
-    out_dir: Path, signals: dict[str, np.ndarray], metrics: dict, settings: ControllerSettings, dt: float
+    out_dir: Path,
+    signals: dict[str, np.ndarray],
+    metrics: dict,
+    settings: ControllerSettings,
+    dt: float,
+    scenario: Scenario | None = None,
 ) -> dict[str, Path]:
-    """metrics.json, the four plots and log.mcap into ``out_dir``."""
+    """metrics.json, the four plots and log.mcap into ``out_dir`` (the log's ``/metrics`` message adds
+    the force scale, the rotation and the scenario, so that the log alone can be re-plotted or
+    exported)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {"metrics": out_dir / "metrics.json", "log": out_dir / "log.mcap"}
     paths["metrics"].write_text(json.dumps(metrics, indent=2) + "\n")
@@ -394,7 +415,8 @@ def write_outputs(
         paths["log"],
         signals,
         metrics
-        | {"force_scale": settings.force_scale, "rotation": settings.rotation_matrix.ravel().tolist()},
+        | {"force_scale": settings.force_scale, "rotation": settings.rotation_matrix.ravel().tolist()}
+        | ({"scenario": scenario.to_dict()} if scenario is not None else {}),
     )
     return paths
 

@@ -1,0 +1,303 @@
+"""LeRobot v3.0 datasets from recorded runs, read back with pyarrow and PyAV: the layout against the
+format's documented fields (LeRobot 0.4.4's ``lerobot/datasets``), schema and dtypes, lengths,
+timestamps, episode boundaries, the videos' frame counts and resolution, pictures of the very state
+of their row, appending, exporting an MCAP log, discarding the last episode — real MuJoCo runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import av
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from sim.render import CameraRig
+from sim.scenario import Scenario
+from wbc.record.dataset import (
+    QUANTILE_KEYS,
+    STATE_NAMES,
+    DatasetError,
+    DatasetRequest,
+    discard_last_episode,
+    episode_rows,
+    read_episodes,
+    read_tasks,
+)
+from wbc.runtime.session import run_sim
+
+TELEOP = [sys.executable, "-m", "wbc.cli"]
+ENV = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+CAMERAS = ("scene", "wrist")
+
+#: Two clutch engagements with free motion (3 s): engaged 0.2–1.2 s and 1.6–2.6 s.
+TWO_STROKES = {
+    "duration": 3.0,
+    "master": {
+        "waypoints": [
+            {"t": 0.0, "pos_mm": [0, -20, -40], "rpy_deg": [-30, 0, 0], "buttons": 0},
+            {"t": 0.2, "pos_mm": [0, -20, -40], "rpy_deg": [-30, 0, 0], "buttons": 1},
+            {"t": 1.2, "pos_mm": [15, -20, -60], "rpy_deg": [-30, 0, 0], "buttons": 1},
+            {"t": 1.21, "pos_mm": [15, -20, -60], "rpy_deg": [-30, 0, 0], "buttons": 0},
+            {"t": 1.6, "pos_mm": [0, -20, -40], "rpy_deg": [-30, 0, 0], "buttons": 0},
+            {"t": 1.61, "pos_mm": [0, -20, -40], "rpy_deg": [-30, 0, 0], "buttons": 1},
+            {"t": 2.6, "pos_mm": [-15, -30, -50], "rpy_deg": [-30, 0, 0], "buttons": 1},
+            {"t": 2.61, "pos_mm": [-15, -30, -50], "rpy_deg": [-30, 0, 0], "buttons": 0},
+        ]
+    },
+}
+
+#: What LeRobot 0.4.4 writes into and reads from info.json (``create_empty_dataset_info``).
+INFO_KEYS = {
+    "codebase_version", "robot_type", "total_episodes", "total_frames", "total_tasks", "chunks_size",
+    "data_files_size_in_mb", "video_files_size_in_mb", "fps", "splits", "data_path", "video_path", "features",
+}  # fmt: skip
+#: The episodes table's columns LeRobot reads (``LeRobotDatasetMetadata``, ``_query_videos``).
+EPISODE_KEYS = {
+    "episode_index", "tasks", "length", "dataset_from_index", "dataset_to_index", "data/chunk_index",
+    "data/file_index", "meta/episodes/chunk_index", "meta/episodes/file_index",
+}  # fmt: skip
+VIDEO_INFO_KEYS = {
+    "video.height", "video.width", "video.codec", "video.pix_fmt", "video.is_depth_map", "video.fps",
+    "video.channels", "has_audio",
+}  # fmt: skip
+
+
+def _decode(path) -> tuple[list[float], tuple[int, int], list[np.ndarray]]:
+    """Every frame's timestamp (s), the resolution (h, w) and the pictures."""
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        frames = list(container.decode(stream))
+        size = (stream.height, stream.width)
+    return [float(f.pts * f.time_base) for f in frames], size, [f.to_ndarray(format="rgb24") for f in frames]
+
+
+def _check_layout(root, fps: int) -> dict:
+    """The v3.0 layout and info.json's documented fields; returns info."""
+    info = json.loads((root / "meta" / "info.json").read_text())
+    assert INFO_KEYS <= set(info)
+    assert info["codebase_version"] == "v3.0" and info["fps"] == fps
+    assert info["data_path"] == "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+    assert info["video_path"] == "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+    assert info["splits"] == {"train": f"0:{info['total_episodes']}"}
+    features = info["features"]
+    assert features["observation.state"]["names"] == STATE_NAMES and features["observation.state"][
+        "shape"
+    ] == [25]
+    assert features["action"]["shape"] == [6] and len(features["action"]["names"]) == 6
+    assert features["action.tool_target"]["shape"] == [7]
+    for name in ("timestamp", "frame_index", "episode_index", "index", "task_index"):
+        assert features[name]["shape"] == [1]
+    for camera in CAMERAS:
+        video = features[f"observation.images.{camera}"]
+        assert video["dtype"] == "video" and video["names"] == ["height", "width", "channels"]
+        assert VIDEO_INFO_KEYS <= set(video["info"]) and video["info"]["video.fps"] == fps
+    stats = json.loads((root / "meta" / "stats.json").read_text())
+    for name, feature in features.items():
+        assert {"min", "max", "mean", "std", "count", *QUANTILE_KEYS} <= set(stats[name]), name
+        if feature["dtype"] == "video":
+            assert np.array(stats[name]["mean"]).shape == (3, 1, 1)
+            assert 0.0 <= np.min(stats[name]["min"]) <= np.max(stats[name]["max"]) <= 1.0
+        else:
+            assert np.array(stats[name]["mean"]).shape == tuple(feature["shape"])
+    assert stats["index"]["count"] == [info["total_frames"]]
+    return info
+
+
+def _check_data(root, info: dict) -> tuple[pa.Table, pa.Table]:
+    """Every data file against the episodes table: types, lengths, indices, timestamps, videos."""
+    fps = info["fps"]
+    episodes = read_episodes(root)
+    assert EPISODE_KEYS <= set(episodes.column_names)
+    data = pa.concat_tables(
+        [pq.read_table(p) for p in sorted((root / "data").glob("chunk-*/file-*.parquet"))]
+    )
+    schema = data.schema
+    assert schema.field("observation.state").type == pa.list_(pa.float32(), 25)
+    assert schema.field("action").type == pa.list_(pa.float32(), 6)
+    assert schema.field("action.tool_target").type == pa.list_(pa.float32(), 7)
+    assert schema.field("timestamp").type == pa.float32()
+    for name in ("frame_index", "episode_index", "index", "task_index"):
+        assert schema.field(name).type == pa.int64()
+    assert data.num_rows == info["total_frames"] == episodes.column("length").to_numpy().sum()
+    np.testing.assert_array_equal(data.column("index").to_numpy(), np.arange(data.num_rows))
+    decoded = {}
+    for episode in episodes.to_pylist():
+        a, b = episode["dataset_from_index"], episode["dataset_to_index"]
+        rows = data.slice(a, b - a)
+        assert b - a == episode["length"]
+        assert set(rows.column("episode_index").to_numpy()) == {episode["episode_index"]}
+        frame_index = rows.column("frame_index").to_numpy()
+        np.testing.assert_array_equal(frame_index, np.arange(b - a))
+        timestamps = rows.column("timestamp").to_numpy()
+        assert np.all(np.diff(timestamps) > 0)
+        np.testing.assert_allclose(timestamps, frame_index / fps, atol=1e-6)
+        for camera in CAMERAS:
+            key = f"observation.images.{camera}"
+            path = root / info["video_path"].format(
+                video_key=key,
+                chunk_index=episode[f"videos/{key}/chunk_index"],
+                file_index=episode[f"videos/{key}/file_index"],
+            )
+            if path not in decoded:
+                decoded[path] = _decode(path)
+            times, size, _ = decoded[path]
+            assert size == (info["features"][key]["shape"][0], info["features"][key]["shape"][1])
+            start, stop = episode[f"videos/{key}/from_timestamp"], episode[f"videos/{key}/to_timestamp"]
+            assert stop - start == pytest.approx((b - a) / fps)
+            inside = [t for t in times if start - 1e-4 <= t < stop - 1e-4]
+            np.testing.assert_allclose(inside, start + timestamps, atol=1e-4)  # LeRobot's tolerance_s
+    for path, (times, _, _) in decoded.items():  # every frame of a file belongs to one of its episodes
+        file_rows = [e for e in episodes.to_pylist() if path.name.endswith(f"{e['data/file_index']:03d}.mp4")]
+        assert len(times) == sum(e["length"] for e in file_rows), path
+    return data, episodes
+
+
+def test_a_30_s_session_gives_30_s_times_fps_frames_and_as_many_video_frames(tmp_path):
+    """`teleop sim --dataset` of 30 s, one episode for the run: 900 rows at 30 fps (within one frame),
+    each camera's video decodes to as many frames at the feature's resolution, features as listed."""
+    scenario = tmp_path / "long.json"
+    default = Scenario.from_dict({}).to_dict() | {"duration": 30.0}
+    scenario.write_text(json.dumps(default))
+    root = tmp_path / "dataset"
+    done = subprocess.run(
+        [*TELEOP, "sim", "--scenario", str(scenario), "--out", str(tmp_path / "run"), "--fast", "--quiet",
+         "--dataset", str(root), "--task", "hold the tool still", "--episodes", "run"],
+        env=ENV, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    info = _check_layout(root, 30)
+    assert abs(info["total_frames"] - 30 * 30) <= 1
+    assert info["total_episodes"] == 1 and info["total_tasks"] == 1
+    data, episodes = _check_data(root, info)
+    for camera in CAMERAS:
+        times, size, _ = _decode(root / f"videos/observation.images.{camera}/chunk-000/file-000.mp4")
+        assert len(times) == data.num_rows and size == (240, 320)
+    assert read_tasks(root) == ["hold the tool still"]
+    assert episodes.column("success").to_pylist() == [None]
+    state = np.stack(data.column("observation.state").to_numpy(zero_copy_only=False))
+    assert np.all(np.isfinite(state[:, :19]))  # joints, velocities, tool pose
+    np.testing.assert_allclose(np.linalg.norm(state[:, 15:19], axis=1), 1.0, atol=1e-5)  # unit quaternions
+
+
+def test_clutch_episodes_append_export_and_discard(tmp_path):
+    """Two clutch strokes are two episodes; a second session (an exported MCAP log) appends in files
+    of its own; discard-last removes first that session's only episode (its files go), then the
+    first session's last one (its rows dropped, its videos cut to the remaining frames)."""
+    root = tmp_path / "dataset"
+    request = DatasetRequest(root, "first strokes", episodes="clutch", success=True)
+    run = run_sim(
+        Scenario.from_dict(TWO_STROKES), tmp_path / "run", fast=True, progress=False, dataset=request
+    )
+    info = _check_layout(root, 30)
+    data, episodes = _check_data(root, info)
+    assert info["total_episodes"] == 2
+    engaged_s = np.count_nonzero(run.signals["engaged"][:, 0] > 0.5) * 1e-3
+    assert abs(info["total_frames"] - engaged_s * 30) <= 2  # one frame per episode at most
+    assert episodes.column("success").to_pylist() == [True, True]
+
+    exported = subprocess.run(
+        [*TELEOP, "export", str(run.paths["log"]), "--dataset", str(root), "--task", "one stroke",
+         "--episodes", "run", "--no-success"],
+        env=ENV, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert exported.returncode == 0, exported.stderr
+    info = _check_layout(root, 30)
+    data, episodes = _check_data(root, info)
+    assert info["total_episodes"] == 3 and read_tasks(root) == ["first strokes", "one stroke"]
+    assert episodes.column("data/file_index").to_pylist() == [0, 0, 1]
+    assert data.column("task_index").to_numpy()[-1] == 1
+    assert episodes.column("success").to_pylist() == [True, True, False]
+    assert abs(episodes.column("length").to_pylist()[2] - 3.0 * 30) <= 1
+
+    discarded = subprocess.run([*TELEOP, "dataset", "discard-last", str(root)], env=ENV, capture_output=True,
+                               text=True, timeout=120)  # fmt: skip
+    assert discarded.returncode == 0 and "discarded episode 2" in discarded.stdout, discarded.stderr
+    assert not (root / "data/chunk-000/file-001.parquet").exists()
+    assert not (root / "videos/observation.images.wrist/chunk-000/file-001.mp4").exists()
+    info = _check_layout(root, 30)
+    _check_data(root, info)
+    assert info["total_episodes"] == 2
+
+    first_length = episodes.column("length").to_pylist()[0]
+    assert discard_last_episode(root) == 1
+    info = _check_layout(root, 30)
+    data, _ = _check_data(root, info)  # the video files hold exactly the remaining frames
+    assert info["total_episodes"] == 1 and info["total_frames"] == first_length == data.num_rows
+
+
+def test_each_picture_shows_the_state_of_its_row(tmp_path):
+    """The decoded picture of frame j matches a fresh rendering of that row's joint positions far
+    better than one of another frame's (the arm moves between them)."""
+    root = tmp_path / "dataset"
+    scenario = Scenario.from_dict(TWO_STROKES)
+    run_sim(
+        scenario, None, fast=True, progress=False, dataset=DatasetRequest(root, "strokes", episodes="run")
+    )
+    data = pq.read_table(root / "data/chunk-000/file-000.parquet")
+    q = np.stack(data.column("observation.state").to_numpy(zero_copy_only=False))[:, :6]
+    _, _, pictures = _decode(root / "videos/observation.images.scene/chunk-000/file-000.mp4")
+    rig = CameraRig(scenario.obstacles)
+    moved = int(np.argmax(np.abs(q - q[0]).max(axis=1)))  # the frame farthest from the first
+    try:
+        for j, other in ((moved, 0), (0, moved)):
+            rig.place(q[j].astype(float))
+            fresh = rig.render("scene").astype(float)
+            own = np.abs(pictures[j] - fresh).mean()
+            rig.place(q[other].astype(float))
+            elsewhere = np.abs(pictures[j] - rig.render("scene").astype(float)).mean()
+            assert own < 0.5 * elsewhere, (j, own, elsewhere)
+    finally:
+        rig.close()
+
+
+def test_episode_frames_are_sampled_at_the_dataset_rate():
+    """At 1 kHz, 30 fps: frame j is the first cycle at or after t₀ + j/30; a stroke shorter than two
+    frames is no episode; the run mode is one episode of the whole recording."""
+    t = np.arange(3000) * 1e-3
+    engaged = (t >= 0.5) & (t < 1.5) | (t >= 2.0) & (t < 2.02)
+    clutch = episode_rows(t, engaged, 30, "clutch")
+    assert len(clutch) == 1
+    np.testing.assert_array_equal(clutch[0], 500 + np.ceil(np.arange(30) * 1000 / 30 - 1e-6).astype(int))
+    (whole,) = episode_rows(t, engaged, 30, "run")
+    assert len(whole) == 90 and whole[0] == 0 and np.all(t[whole] - np.arange(90) / 30 < 1e-3 + 1e-12)
+
+
+def test_a_dataset_of_another_rate_or_a_bad_request_is_a_clear_error(tmp_path):
+    root = tmp_path / "dataset"
+    scenario = Scenario.from_dict(TWO_STROKES | {"duration": 1.0})
+    run_sim(scenario, None, fast=True, progress=False, dataset=DatasetRequest(root, "a", episodes="run"))
+    with pytest.raises(DatasetError, match="the dataset is at 30 fps, this recording at 10"):
+        run_sim(scenario, None, fast=True, progress=False, dataset=DatasetRequest(root, "a", "run", fps=10))
+    with pytest.raises(DatasetError, match="--task must name the task"):
+        DatasetRequest(root, " ")
+    done = subprocess.run([*TELEOP, "sim", "--fast", "--dataset", str(root)], env=ENV, capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 1 and done.stderr.strip().splitlines() == [
+        "teleop: --dataset needs --task TEXT (what the operator does in the episodes)"
+    ]
+    empty = tmp_path / "empty"
+    with pytest.raises(DatasetError, match="not a dataset"):
+        discard_last_episode(empty)
+
+
+def test_lerobot_loads_the_dataset(tmp_path):
+    """LeRobot's own LeRobotDataset reads what was written (the optional ``lerobot`` extra)."""
+    lerobot_dataset = pytest.importorskip(
+        "lerobot.datasets.lerobot_dataset", reason="lerobot is not installed (pip install -e '.[lerobot]')"
+    )
+    root = tmp_path / "dataset"
+    run_sim(Scenario.from_dict(TWO_STROKES), None, fast=True, progress=False,
+            dataset=DatasetRequest(root, "strokes", episodes="clutch"))  # fmt: skip
+    # PyAV decodes (torchcodec, LeRobot's default, needs FFmpeg's shared libraries on the system).
+    dataset = lerobot_dataset.LeRobotDataset("local/wbc-teleop", root=root, video_backend="pyav")
+    info = json.loads((root / "meta" / "info.json").read_text())
+    assert len(dataset) == info["total_frames"] and dataset.num_episodes == 2
+    last = dataset[len(dataset) - 1]
+    assert tuple(last["observation.images.wrist"].shape) == (3, 240, 320)
+    assert tuple(last["observation.state"].shape) == (25,) and last["task"] == "strokes"
+    assert int(last["episode_index"]) == 1
