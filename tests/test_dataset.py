@@ -301,3 +301,50 @@ def test_lerobot_loads_the_dataset(tmp_path):
     assert tuple(last["observation.images.wrist"].shape) == (3, 240, 320)
     assert tuple(last["observation.state"].shape) == (25,) and last["task"] == "strokes"
     assert int(last["episode_index"]) == 1
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_teleop_slave_records_its_session_into_a_dataset(tmp_path):
+    """`teleop slave --dataset` with a simulated master for 2 s, stopped by SIGINT: its log.mcap, and
+    one clutch episode in the dataset as long as the slave was engaged (at 30 fps, within a frame)."""
+    import signal
+    import time
+
+    from wbc.record.log import read_log
+
+    scenario = tmp_path / "strokes.json"
+    scenario.write_text(json.dumps(TWO_STROKES | {"duration": 1.5}))
+    port, out, root = _free_port(), tmp_path / "slave", tmp_path / "dataset"
+    slave = subprocess.Popen(
+        [*TELEOP, "slave", "--listen", f"127.0.0.1:{port}", "--out", str(out), "--scenario", str(scenario),
+         "--dataset", str(root), "--task", "one stroke"],
+        env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        time.sleep(3.0)  # the slave builds its model and world
+        master = subprocess.run(
+            [*TELEOP, "master", "--to", f"127.0.0.1:{port}", "--scenario", str(scenario),
+             "--duration", "1.5"],
+            env=ENV, capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert master.returncode == 0, master.stderr
+        slave.send_signal(signal.SIGINT)
+        _, stderr = slave.communicate(timeout=300)
+    finally:
+        if slave.poll() is None:
+            slave.kill()
+    assert slave.returncode == 0 and "Traceback" not in stderr, stderr
+    signals, _ = read_log(out / "log.mcap")
+    t = signals["t"][signals["engaged"][:, 0] > 0.5, 0]  # the slave's clock: s since its loop began
+    engaged_s = t[-1] - t[0]
+    info = _check_layout(root, 30)
+    _check_data(root, info)
+    assert info["total_episodes"] == 1 and engaged_s > 0.5
+    assert info["total_frames"] == int(np.floor(engaged_s * 30 + 1e-6)) + 1

@@ -160,6 +160,8 @@ def _bench(args: argparse.Namespace) -> int:
         from wbc.bench.ik import main as bench_main
     elif args.which == "memory":
         from wbc.bench.memory import main as bench_main
+    elif args.which == "recorder":
+        from wbc.bench.recorder import main as bench_main
     else:
         from wbc.bench.cycle import main as bench_main
     return bench_main(args.rest)
@@ -301,9 +303,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser(
         "bench",
-        help="benchmarks: `ik` (QP IK vs placo/pink/mink), `cycle` (full cycle) or `memory` (RSS slope)",
+        help="benchmarks: `ik` (QP IK vs placo/pink/mink), `cycle` (full cycle), `memory` (RSS slope of a "
+        "long paced run) or `recorder` (what recording costs the paced loop)",
     )
-    bench.add_argument("which", choices=("ik", "cycle", "memory"))
+    bench.add_argument("which", choices=("ik", "cycle", "memory", "recorder"))
     bench.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see its --help)")
     bench.set_defaults(run=_bench)
 

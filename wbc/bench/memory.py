@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from sim.scenario import load_scenario
+from wbc.runtime.steal import steal_seconds, steal_since
 
 TELEOP = [sys.executable, "-m", "wbc.cli"]
 #: How long a stopped process may take to write its outputs (the log of a long run) before it is killed.
@@ -213,13 +214,18 @@ def run_sim_process(seconds: float, interval: float, work: Path) -> dict:
 
 
 def measure(run: str, seconds: float, warmup: float, interval: float = 1.0) -> dict:
-    """Run ``run`` (``pair`` or ``sim``) and summarise its memory after ``warmup``."""
+    """Run ``run`` (``pair`` or ``sim``) and summarise its memory after ``warmup``, with the machine's
+    load beside it: the 1-minute load average at the start and the end (2 cores here: above 2, the
+    paced loops share their cores) and the hypervisor's steal time over the run."""
     if not 0 <= warmup < seconds:
         raise ValueError(f"need 0 ≤ warmup < seconds, got warmup {warmup}, seconds {seconds}")
+    load_start, steal_before = os.getloadavg()[0], steal_seconds()
     with tempfile.TemporaryDirectory(prefix="wbc-bench-memory-") as folder:
         result = (run_pair if run == "pair" else run_sim_process)(seconds, interval, Path(folder))
     result["processes"] = [trace.summary(warmup) for trace in result.pop("traces")]
-    return {"run": run, "seconds": seconds, "warmup_s": warmup, **result}
+    machine = {"load_average_start": load_start, "load_average_end": os.getloadavg()[0]}
+    machine["steal_s"] = steal_since(steal_before)
+    return {"run": run, "seconds": seconds, "warmup_s": warmup, **result, **machine}
 
 
 def main(argv: list[str] | None = None) -> int:
