@@ -348,3 +348,16 @@ def test_teleop_slave_records_its_session_into_a_dataset(tmp_path):
     _check_data(root, info)
     assert info["total_episodes"] == 1 and engaged_s > 0.5
     assert info["total_frames"] == int(np.floor(engaged_s * 30 + 1e-6)) + 1
+    replayed = subprocess.run([*TELEOP, "replay", str(out / "log.mcap")], env=ENV, capture_output=True,
+                              text=True, timeout=120)  # fmt: skip
+    assert replayed.returncode == 0, replayed.stderr  # the slave's log re-plots (no master_force in it)
+    assert (out / "replay" / "forces.png").stat().st_size > 0
+
+
+def test_the_run_video_has_one_frame_per_frame_period(tmp_path):
+    """`--video` renders only the recorded cycles that begin a frame: 0.5 s at 30 fps are 15 frames."""
+    scenario = Scenario.from_dict(TWO_STROKES | {"duration": 0.5})
+    run = run_sim(scenario, tmp_path, fast=True, progress=False, video=True)
+    video = run.paths["video"]
+    frames = _decode(video)[0] if video.suffix == ".mp4" else sorted(video.glob("teleop_*.png"))
+    assert len(frames) == 15

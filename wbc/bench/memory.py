@@ -147,6 +147,13 @@ def run_pair(seconds: float, interval: float, work: Path) -> dict:
         start = time.monotonic()
         while time.monotonic() - start < seconds:
             _sample(traces, start)
+            for name, process in (("slave", slave), ("master", master)):
+                if process.poll() is not None:
+                    output = process.communicate()
+                    raise RuntimeError(
+                        f"teleop {name} ended after {time.monotonic() - start:.1f} s of {seconds:.0f} s "
+                        f"(exit {process.returncode}):\n{output[0] or ''}\n{output[1] or ''}"
+                    )
             time.sleep(interval)
         slave_code = _stop(slave)
         master_code = _stop(master)

@@ -424,17 +424,21 @@ def write_outputs(
 def render_video(
     world: MujocoWorld, signals: dict[str, np.ndarray], out_dir: Path, fps: float = 30.0
 ) -> Path:
-    """Re-render the recorded joint trajectory offscreen (after the run, so it costs the loop nothing)."""
+    """Re-render the recorded joint trajectory offscreen (after the run, so it costs the loop nothing):
+    only the recorded cycles that begin a frame are placed and rendered."""
     import mujoco
 
     from sim.render import FrameRecorder
+    from wbc.record.dataset import episode_rows
 
     recorder = FrameRecorder(world.model, out_dir / "frames", name="teleop", fps=fps)
     data = world.data
     qpos = [world.model.joint(name).qposadr[0] for name in a2085.JOINT_NAMES]
-    for t, q in zip(signals["t"][:, 0], signals["q"], strict=True):
-        data.time = t
-        data.qpos[qpos] = q
+    t_all = np.asarray(signals["t"][:, 0])
+    rows = episode_rows(t_all, np.ones(len(t_all), bool), int(round(fps)), "run")
+    for j, row in enumerate(rows[0] if rows else ()):
+        data.time = t_all[0] + j / fps  # the frame's time (its cycle begins within a period of it)
+        data.qpos[qpos] = signals["q"][row]
         mujoco.mj_forward(world.model, data)
         recorder.capture(data)
     paths = recorder.close()
