@@ -20,6 +20,7 @@ import numpy as np
 
 from robots import a2085
 from robots.obstacles import Obstacle
+from sim.world import scene_spec
 
 
 def write_png(path: Path, rgb: np.ndarray) -> None:
@@ -160,8 +161,6 @@ class CameraRig:
     configuration it is given, not a simulated step. Images are ``height × width × 3`` uint8."""
 
     def __init__(self, obstacles: Sequence[Obstacle] = (), width: int = 320, height: int = 240) -> None:
-        from sim.world import scene_spec
-
         if width <= 0 or height <= 0 or width % 2 or height % 2:
             raise ValueError(f"image size must be positive and even (video), got {width}×{height}")
         spec = scene_spec(tuple(obstacles))

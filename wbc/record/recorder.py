@@ -161,11 +161,17 @@ class Recorder:
         stop = start + rows
         ring = self._ring
         if stop <= self.ring_rows:
-            self._file.write(ring[start:stop].data)
+            self._write_all(ring[start:stop])
         else:  # wraps around the end of the ring
-            self._file.write(ring[start:].data)
-            self._file.write(ring[: stop - self.ring_rows].data)
+            self._write_all(ring[start:])
+            self._write_all(ring[: stop - self.ring_rows])
         self.flushed += rows
+
+    def _write_all(self, rows: np.ndarray) -> None:
+        """Write whole rows (an unbuffered write may return early, e.g. when a signal arrives)."""
+        view = memoryview(rows).cast("B")
+        while view:
+            view = view[self._file.write(view) :]
 
     def _check_name(self, name: str) -> None:
         if name in self._columns:

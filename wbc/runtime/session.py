@@ -290,7 +290,6 @@ def run_sim(
             if master_process is not None:
                 record = master_process.stop()
             signals = recorder.series()
-            distances = clearances(world, robot, scenario.obstacles, signals["q"])
         finally:
             recorder.close()
             if bar is not None:
@@ -303,7 +302,8 @@ def run_sim(
             slave.link.close()
             world.close()
 
-    signals.update(distances)
+    # After the loop's signal handlers are gone: a second Ctrl-C interrupts what follows.
+    signals.update(clearances(world, robot, scenario.obstacles, signals["q"]))
     elapsed = signals.pop("elapsed", None)
     if record is not None:
         signals.update(record.at(elapsed[:, 0]))
