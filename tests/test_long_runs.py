@@ -22,8 +22,8 @@ ENV = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 def test_memory_stays_flat_over_a_paced_slave_and_master():
     """30 s of `teleop slave` + `teleop master`, RSS sampled every second: over the last 20 s each
     process grows by at most 200 kB. (Before the recording streamed, the slave grew 36–92 kB/s and the
-    master 14–37 kB/s on this machine — 0.3–1.8 MB over such a window; flat now: 0 kB in 40 s.) The
-    slave was stopped with SIGINT and wrote its metrics and its log."""
+    master 14–37 kB/s on this machine — 0.3–1.8 MB over such a window; flat now: 0 kB in 40 s.) Both
+    record every cycle (the master with --out); both were stopped with SIGINT and wrote their logs."""
     result = measure("pair", seconds=30.0, warmup=10.0)
     by_name = {row["process"]: row for row in result["processes"]}
     for name in ("teleop slave", "teleop master"):
@@ -32,7 +32,8 @@ def test_memory_stays_flat_over_a_paced_slave_and_master():
         assert row["growth_kb"] <= 200, row
     assert result["slave_cycles"] > 5000  # it ran, paced (a loaded machine slows it, never speeds it)
     assert result["packets_received"] > 0.9 * result["slave_cycles"] - 4000  # the master streamed
-    assert result["log_mb"] > 1.0
+    assert result["log_mb"] > 1.0 and result["master_log_mb"] > 1.0  # both streamed their logs
+    assert result["master_cycles"] > 5000
 
 
 def _wait_for(predicate, timeout: float) -> bool:

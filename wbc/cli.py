@@ -130,7 +130,7 @@ def _master(args: argparse.Namespace) -> int:
     from wbc.runtime.remote import run_master
 
     result = run_master(
-        _scenario(args), args.to, args.device, _key(args), args.lib, args.duration, args.remote
+        _scenario(args), args.to, args.device, _key(args), args.lib, args.duration, args.remote, args.out
     )
     print(json.dumps(result, indent=2))
     return 0
@@ -172,6 +172,8 @@ def _replay(args: argparse.Namespace) -> int:
     from wbc.record.plots import plot_run
 
     signals, metrics = read_log(args.log)
+    if "q" not in signals:
+        raise SystemExit(f"teleop: {args.log} is a master's log (no arm signals): nothing to re-plot")
     out = args.out if args.out is not None else args.log.parent / "replay"
     out.mkdir(parents=True, exist_ok=True)
     import numpy as np
@@ -280,6 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     master.add_argument("--lib", help="path to libHD.so (default: $WBC_LIBHD, then the system library)")
     master.add_argument("--duration", type=float, help="seconds to run (default: the scenario's, or forever)")
     master.add_argument("--remote", action="store_true", help="peer on another host: ages from round trips")
+    master.add_argument("--out", type=Path, help="write metrics.json and log.mcap (every cycle) here on exit")
     master.set_defaults(run=_master)
 
     slave = sub.add_parser("slave", help="the controller and the arm, serving a master process")

@@ -137,6 +137,8 @@ def run_pair(seconds: float, interval: float, work: Path) -> dict:
                 f"127.0.0.1:{port}",
                 "--duration",
                 f"{seconds + 60}",
+                "--out",
+                str(work / "master"),
             ],
             env=env,
             stdout=subprocess.PIPE,
@@ -177,8 +179,14 @@ def run_pair(seconds: float, interval: float, work: Path) -> dict:
         "packets_received": metrics["packets_received"],
         "packets_sent": master_result["link"]["sent"],
         "recorder_forced_flushes": metrics.get("recorder_forced_flushes"),
-        "log_mb": (out / "log.mcap").stat().st_size / 1e6 if (out / "log.mcap").exists() else None,
+        "log_mb": _size_mb(out / "log.mcap"),
+        "master_cycles": master_result.get("cycles"),
+        "master_log_mb": _size_mb(work / "master" / "log.mcap"),
     }
+
+
+def _size_mb(path: Path) -> float | None:
+    return path.stat().st_size / 1e6 if path.exists() else None
 
 
 def run_sim_process(seconds: float, interval: float, work: Path) -> dict:

@@ -72,8 +72,11 @@ def run_master(
     library: str | None = None,
     duration: float | None = None,
     remote: bool = False,
+    out_dir: Path | None = None,
 ) -> dict:
-    """Stream the master to ``peer`` until the duration ends or a signal arrives; returns counters."""
+    """Stream the master to ``peer`` until the duration ends or a signal arrives; returns counters.
+    With ``out_dir``, records every cycle as the slave does (:func:`record_master`) and writes
+    ``metrics.json`` (the counters) and ``log.mcap`` there."""
     settings = controller_settings(scenario)
     age = AgeCheck.ECHO if remote else AgeCheck.SAME_HOST
     link = UdpLink.master_end(peer, key=key, age_check=age)
@@ -90,13 +93,53 @@ def run_master(
     else:
         raise ValueError(f"unknown master device {device!r}; use 'touch' or 'sim'")
     station = MasterStation(touch, link, settings.dt, settings.passivity, advance=advance)
+    recorder = Recorder(out_dir / RECORDING) if out_dir is not None else None
+    tick, idle = (station.tick, None) if recorder is None else record_master(station, recorder)
     with stop_on_signals() as stop:
         try:
-            misses = _run_paced(station.tick, settings.dt, duration, stop)
+            misses = _run_paced(tick, settings.dt, duration, stop, idle=idle)
         finally:
             touch.close()
             link.close()
-    return {"deadline_misses": misses, "link": link.counters.as_dict()}
+            if recorder is not None:
+                recorder.close()
+    result = {"deadline_misses": misses, "link": link.counters.as_dict()}
+    if recorder is not None:
+        result["cycles"] = recorder.count
+        (out_dir / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
+        write_log(out_dir / "log.mcap", recorder.series(), result)
+        (out_dir / RECORDING).unlink(missing_ok=True)
+        layout_path(out_dir / RECORDING).unlink(missing_ok=True)
+    return result
+
+
+def record_master(station: MasterStation, recorder: Recorder) -> tuple[Callable[[float], None], Callable]:
+    """Bind the master's signals — ``t`` (s since the first cycle), the stylus ``master_pos`` (m) and
+    ``buttons``, the force the slave commanded (``master_command``) and the one rendered after the
+    passivity layer (``master_force``, N, Touch frame), ``po_energy`` (J) — and return the loop's
+    ``tick(now)`` that records each cycle and the ``idle`` that writes the recording's blocks."""
+    t, position, buttons = np.zeros(1), np.full(3, np.nan), np.zeros(1)
+    recorder.bind("t", t)
+    recorder.bind("master_pos", position)
+    recorder.bind("buttons", buttons)
+    recorder.bind("master_command", station.command)
+    recorder.bind("master_force", station.rendered)
+    recorder.bind_scalar("po_energy", lambda: station.passivity.energy)
+    recorder.allocate()
+    start: list[float] = []
+
+    def tick(now: float) -> None:
+        if not start:
+            start.append(now)
+        station.tick(now)
+        t[0] = now - start[0]
+        sample = station.sample
+        if sample is not None:
+            position[:] = sample.position
+            buttons[0] = sample.buttons
+        recorder.record()
+
+    return tick, recorder.flush_block
 
 
 def run_slave(
