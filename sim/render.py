@@ -126,10 +126,11 @@ class FrameRecorder:
 
 #: The dataset's cameras, in the order of their features.
 CAMERAS = ("scene", "wrist")
-#: Wrist camera on the flange (``a2085.EE_FRAME``, m, flange axes): 7 cm to the side of the tool axis
-#: and 4 cm behind the flange, looking at a point 10 cm beyond the tool tip on the tool axis.
-WRIST_CAMERA_POS = (0.07, 0.0, -0.04)
-WRIST_CAMERA_TARGET = (0.0, 0.0, a2085.TOOL_TIP_OFFSET + 0.10)
+#: Wrist camera on the flange (``a2085.EE_FRAME``, m, flange axes): 8 cm to the side of the tool axis
+#: and 3 cm behind the flange, looking at a point 15 cm beyond the tool tip on the tool axis — the tip
+#: at the top of the picture, what it approaches below it.
+WRIST_CAMERA_POS = (0.0, 0.08, -0.03)
+WRIST_CAMERA_TARGET = (0.0, 0.0, a2085.TOOL_TIP_OFFSET + 0.15)
 WRIST_CAMERA_FOVY_DEG = 70.0
 
 

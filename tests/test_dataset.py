@@ -231,26 +231,30 @@ def test_clutch_episodes_append_export_and_discard(tmp_path):
 
 
 def test_each_picture_shows_the_state_of_its_row(tmp_path):
-    """The decoded picture of frame j matches a fresh rendering of that row's joint positions far
-    better than one of another frame's (the arm moves between them)."""
+    """Where fresh renderings of two frames' joint positions differ (the arm moved between them), the
+    decoded picture of each frame matches the rendering of its own row, not the other's."""
     root = tmp_path / "dataset"
     scenario = Scenario.from_dict(TWO_STROKES)
     run_sim(
         scenario, None, fast=True, progress=False, dataset=DatasetRequest(root, "strokes", episodes="run")
     )
     data = pq.read_table(root / "data/chunk-000/file-000.parquet")
-    q = np.stack(data.column("observation.state").to_numpy(zero_copy_only=False))[:, :6]
-    _, _, pictures = _decode(root / "videos/observation.images.scene/chunk-000/file-000.mp4")
+    q = np.stack(data.column("observation.state").to_numpy(zero_copy_only=False))[:, :6].astype(float)
     rig = CameraRig(scenario.obstacles)
-    moved = int(np.argmax(np.abs(q - q[0]).max(axis=1)))  # the frame farthest from the first
     try:
-        for j, other in ((moved, 0), (0, moved)):
-            rig.place(q[j].astype(float))
-            fresh = rig.render("scene").astype(float)
-            own = np.abs(pictures[j] - fresh).mean()
-            rig.place(q[other].astype(float))
-            elsewhere = np.abs(pictures[j] - rig.render("scene").astype(float)).mean()
-            assert own < 0.5 * elsewhere, (j, own, elsewhere)
+        for camera in CAMERAS:
+            _, _, pictures = _decode(root / f"videos/observation.images.{camera}/chunk-000/file-000.mp4")
+            fresh = {}
+            for j in range(len(q)):
+                rig.place(q[j])
+                fresh[j] = rig.render(camera).astype(float)
+            moved = max(fresh, key=lambda j: np.abs(fresh[j] - fresh[0]).mean())  # the most changed view
+            changed = np.abs(fresh[0] - fresh[moved]).max(axis=2) > 20  # pixels the motion changed
+            assert changed.mean() > 0.002, camera
+            for j, other in ((0, moved), (moved, 0)):
+                own = np.abs(pictures[j] - fresh[j])[changed].mean()
+                elsewhere = np.abs(pictures[j] - fresh[other])[changed].mean()
+                assert own < 0.3 * elsewhere, (camera, j, own, elsewhere)
     finally:
         rig.close()
 
@@ -361,3 +365,20 @@ def test_the_run_video_has_one_frame_per_frame_period(tmp_path):
     video = run.paths["video"]
     frames = _decode(video)[0] if video.suffix == ".mp4" else sorted(video.glob("teleop_*.png"))
     assert len(frames) == 15
+
+
+def test_writing_a_dataset_leaves_every_thread_at_normal_scheduling(tmp_path):
+    """The video encoder must not make this process (or the children it spawns next) real-time: an
+    encoder that turns its threads SCHED_FIFO (SVT-AV1 run as root does) would preempt a control loop
+    on the same machine."""
+    import os
+
+    run_sim(Scenario.from_dict(TWO_STROKES | {"duration": 0.5}), None, fast=True, progress=False,
+            dataset=DatasetRequest(tmp_path / "dataset", "a", episodes="run"))  # fmt: skip
+    policies = {}
+    for task in os.listdir("/proc/self/task"):
+        with open(f"/proc/self/task/{task}/stat") as stat:
+            policies[task] = int(stat.read().rsplit(")", 1)[1].split()[38])  # field 41: policy
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    real_time = {os.SCHED_FIFO, os.SCHED_RR, 6}  # 6: SCHED_DEADLINE (SCHED_BATCH/IDLE are not real-time)
+    assert not set(policies.values()) & real_time, policies

@@ -8,6 +8,8 @@ import os
 import sys
 from pathlib import Path
 
+from wbc.dataset_commands import add_commands, add_dataset_options, dataset_request
+
 DEFAULT_OUT = Path("out")
 KEY_ENV = "WBC_TELEOP_KEY"
 
@@ -66,45 +68,11 @@ def _print_metrics(metrics: dict, paths: dict[str, Path]) -> None:
         print(f"  {name:<12s} {path}")
 
 
-def _dataset_request(args: argparse.Namespace):
-    """The ``--dataset`` options as a request (None without ``--dataset``); a bad option exits in one line."""
-    if getattr(args, "dataset", None) is None:
-        return None
-    from wbc.record.dataset import DatasetError, DatasetRequest
-
-    if args.task is None:
-        raise SystemExit("teleop: --dataset needs --task TEXT (what the operator does in the episodes)")
-    try:
-        return DatasetRequest(args.dataset, args.task, args.episodes, args.success, args.fps)
-    except DatasetError as error:
-        raise SystemExit(f"teleop: {error}") from None
-
-
-def _add_dataset_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--dataset", type=Path, metavar="DIR", help="write or append to a LeRobot v3.0 dataset"
-    )
-    parser.add_argument("--task", help="the dataset's task string for these episodes")
-    parser.add_argument(
-        "--episodes",
-        choices=("clutch", "run"),
-        default="clutch",
-        help="one episode per clutch engagement (default) or one for the whole run",
-    )
-    parser.add_argument(
-        "--success",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="label the episodes a success (--success) or a failure (--no-success); default unlabelled",
-    )
-    parser.add_argument("--fps", type=int, default=30, help="dataset frame rate (default 30)")
-
-
 def _sim(args: argparse.Namespace) -> int:
     from wbc.runtime.session import run_sim
 
     out = args.out
-    dataset = _dataset_request(args)
+    dataset = dataset_request(args)
     run = run_sim(
         _scenario(args),
         out,
@@ -147,7 +115,7 @@ def _slave(args: argparse.Namespace) -> int:
         args.out,
         args.duration,
         args.remote,
-        dataset=_dataset_request(args),
+        dataset=dataset_request(args),
     )
     print(json.dumps(metrics, indent=2))
     if args.out is not None:
@@ -183,55 +151,6 @@ def _replay(args: argparse.Namespace) -> int:
     paths = plot_run(signals, out, float(metrics.get("force_scale", 1.0)), rotation, period)
     print(f"replayed {len(signals['t'])} cycles from {args.log}")
     _print_metrics(metrics, {p.stem: p for p in paths})
-    return 0
-
-
-def _export(args: argparse.Namespace) -> int:
-    from sim.scenario import Scenario, ScenarioError
-    from wbc.record.log import read_log
-    from wbc.runtime.session import append_to_dataset
-
-    request = _dataset_request(args)
-    if request is None:
-        raise SystemExit("teleop: export needs --dataset DIR (and --task TEXT)")
-    try:
-        signals, metrics = read_log(args.log)
-    except (OSError, ValueError) as error:
-        raise SystemExit(f"teleop: {args.log}: not a readable log ({error})") from None
-    if args.scenario is not None or "scenario" not in metrics:
-        scenario = _scenario(args)  # the scene to render: the log's own scenario unless one is given
-    else:
-        try:
-            scenario = Scenario.from_dict(metrics["scenario"])
-        except ScenarioError as error:
-            raise SystemExit(f"teleop: {args.log}: its scenario is invalid: {error}") from None
-    missing = sorted({"t", "q", "dq", "q_ref", "ee_pos", "ee_rot", "target_pos", "target_rot", "wrench",
-                      "engaged"} - set(signals))  # fmt: skip
-    if missing:
-        raise SystemExit(f"teleop: {args.log}: the log lacks the signals {', '.join(missing)}")
-    root = append_to_dataset(request, signals, scenario.obstacles)
-    print(f"exported {len(signals['t'])} cycles of {args.log} into the dataset {root}")
-    _print_dataset(root)
-    return 0
-
-
-def _print_dataset(root: Path) -> None:
-    from wbc.record.dataset import load_info
-
-    info = load_info(root)
-    print(f"  episodes {info['total_episodes']}, frames {info['total_frames']} at {info['fps']} fps, "
-          f"tasks {info['total_tasks']}")  # fmt: skip
-
-
-def _dataset(args: argparse.Namespace) -> int:
-    from wbc.record.dataset import DatasetError, discard_last_episode
-
-    try:
-        episode = discard_last_episode(args.dir)
-    except DatasetError as error:
-        raise SystemExit(f"teleop: {error}") from None
-    print(f"discarded episode {episode} of {args.dir}")
-    _print_dataset(args.dir)
     return 0
 
 
@@ -271,7 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
         "paced runs put the simulated Touch in a process of its own",
     )
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
-    _add_dataset_options(sim)
+    add_dataset_options(sim)
     sim.set_defaults(run=_sim)
 
     master = sub.add_parser("master", help="the master side alone, sending to a slave process")
@@ -301,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     slave.add_argument("--key", help=f"shared HMAC key, >= 16 characters (default: ${KEY_ENV}, else none)")
     slave.add_argument("--duration", type=float, help="seconds to run (default: until SIGINT/SIGTERM)")
     slave.add_argument("--remote", action="store_true", help="peer on another host: ages from round trips")
-    _add_dataset_options(slave)
+    add_dataset_options(slave)
     slave.set_defaults(run=_slave)
 
     bench = sub.add_parser(
@@ -318,22 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--out", type=Path, help="folder for the plots (default: LOG's folder/replay)")
     replay.set_defaults(run=_replay)
 
-    export = sub.add_parser("export", help="convert a run's MCAP log into a LeRobot v3.0 dataset")
-    export.add_argument("log", type=Path, help="log.mcap of a run (teleop sim or teleop slave)")
-    export.add_argument(
-        "--scenario",
-        type=Path,
-        help="the scene to render (default: the one the log carries, else the default)",
-    )
-    _add_dataset_options(export)
-    export.set_defaults(run=_export)
-
-    dataset = sub.add_parser(
-        "dataset", help="edit a LeRobot dataset: `discard-last` removes its last episode"
-    )
-    dataset.add_argument("action", choices=("discard-last",))
-    dataset.add_argument("dir", type=Path, help="the dataset folder")
-    dataset.set_defaults(run=_dataset)
+    add_commands(sub)
 
     models = sub.add_parser("models", help="model cross-check table (Pinocchio vs MuJoCo vs HEBI)")
     models.add_argument("--configs", type=int, default=50, help="random configurations (default 50)")

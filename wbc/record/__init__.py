@@ -1,2 +1,3 @@
-"""What a run leaves behind: the per-cycle recorder, the MCAP log, the metrics, the clearance check
-and the plots. May import ``robots`` and ``tasks``; the runtime feeds it, it never drives a loop."""
+"""What a run leaves behind: the per-cycle recorder (streamed to disk), the MCAP log, the metrics, the
+clearance check, the plots and LeRobot datasets. May import ``robots`` and ``tasks``; the runtime
+feeds it (and hands a dataset its cameras), it never drives a loop."""

@@ -8,7 +8,7 @@ pyarrow and PyAV — LeRobot's own light dependencies — so that ``lerobot`` it
                                                      dataset_from_index/_to_index, data and video
                                                      file indices, video from/to_timestamp, stats/…
     data/chunk-000/file-NNN.parquet                  one row per frame
-    videos/observation.images.<camera>/chunk-000/file-NNN.mp4   AV1 (libsvtav1), yuv420p
+    videos/observation.images.<camera>/chunk-000/file-NNN.mp4   H.264 (libx264), yuv420p
 
 Each recording session (one ``teleop sim``, ``teleop slave`` or ``teleop export``) appends its
 episodes in files of its own (the next file index, as LeRobot does when it resumes a dataset), so an
@@ -38,7 +38,6 @@ episodes table.
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -63,8 +62,13 @@ ROBOT_TYPE = "hebi_a-2085-06"
 #: LeRobot's quantiles (``compute_stats.DEFAULT_QUANTILES``) and their keys.
 QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
 QUANTILE_KEYS = tuple(f"q{int(round(q * 100)):02d}" for q in QUANTILES)
-#: Video encoding, LeRobot's defaults (``encode_video_frames``).
-VCODEC, PIX_FMT, GOP, CRF, PRESET = "libsvtav1", "yuv420p", 2, 30, 12
+#: Video encoding: LeRobot's options (``encode_video_frames``: yuv420p, a keyframe every 2 frames) with
+#: H.264 at libx264's default quality (crf 23) — one of LeRobot's codecs — instead of its default AV1
+#: (libsvtav1, crf 30): run as root, SVT-AV1 turns
+#: its ~40 encoder threads and the calling thread into SCHED_FIFO priority 99 and leaves them so,
+#: which would preempt a control loop on the same machine (and the children the caller spawns
+#: inherit it). libx264 leaves scheduling alone (tests/test_dataset.py checks it).
+VCODEC, PIX_FMT, GOP, CRF, PRESET = "libx264", "yuv420p", 2, 23, "veryfast"
 #: Pixels sampled per picture (a regular grid) for the image quantiles.
 IMAGE_QUANTILE_SAMPLES = 2048
 EPISODE_MODES = ("clutch", "run")
@@ -360,12 +364,11 @@ def load_info(root: Path) -> dict:
 
 
 class VideoWriter:
-    """One camera's MP4 (AV1 through PyAV, LeRobot's encoding options); frame k at pts k/fps."""
+    """One camera's MP4 (:data:`VCODEC` through PyAV); frame k at pts k/fps."""
 
     def __init__(self, path: Path, width: int, height: int, fps: int) -> None:
         import av
 
-        os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its banner to stderr below "error" level
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self._container = av.open(str(path), "w")

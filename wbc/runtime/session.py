@@ -46,7 +46,7 @@ from wbc.record.recorder import Recorder, layout_path
 from wbc.runtime.master_station import MasterJob, MasterProcess, MasterRecord, MasterStation
 from wbc.runtime.pacing import RateKeeper
 from wbc.runtime.steal import steal_seconds, steal_since
-from wbc.runtime.stop import stop_on_signals
+from wbc.runtime.stop import StopRequest
 
 if TYPE_CHECKING:
     from wbc.record.dataset import DatasetRequest
@@ -248,59 +248,60 @@ def run_sim(
     steal_before = None  # paced runs: the hypervisor's steal time when the loop starts
     start = clock()
     record: MasterRecord | None = None
-    with stop_on_signals() as stop:
-        try:
-            if job is not None:
-                master_process = MasterProcess(job)
-                start = clock() + START_DELAY_S
-                master_process.start(start)
-                while clock() < start - SEED_LEAD_S:
-                    pass
-                slave.start()
-                steal_before = steal_seconds()
-                while clock() < start:
-                    pass
-                pacer = RateKeeper(dt, after_work=after_work, idle=recorder.flush_block)
-            else:
-                slave.start()
-            for k in range(n_cycles):
-                if stop.requested:
-                    break
-                sim_time[0] = k * dt
-                if master is not None:
-                    master.tick(sim_time[0])
-                    slave.tick(sim_time[0])
-                else:
-                    now = clock()
-                    cycle_start[0] = now - start
-                    slave.tick(now)
-                world.contact_wrench()
-                recorder.record()
-                if k % 100 == 99:
-                    if bar is not None:
-                        bar.update(100)
-                    if master_process is not None:
-                        master_process.check()
-                if pacer is not None:
-                    pacer.wait()
-                else:
-                    recorder.flush_block()
-            wall = clock() - start  # the loop's, before the master's hand-over and the clearances
-            steal = steal_since(steal_before)
-            if master_process is not None:
-                record = master_process.stop()
-            signals = recorder.series()
-        finally:
-            recorder.close()
-            if bar is not None:
-                bar.close()
+    stop = StopRequest().install()
+    try:
+        if job is not None:
+            master_process = MasterProcess(job)
+            start = clock() + START_DELAY_S
+            master_process.start(start)
+            while clock() < start - SEED_LEAD_S:
+                pass
+            slave.start()
+            steal_before = steal_seconds()
+            while clock() < start:
+                pass
+            pacer = RateKeeper(dt, after_work=after_work, idle=recorder.flush_block)
+        else:
+            slave.start()
+        for k in range(n_cycles):
+            if stop.requested:
+                break
+            sim_time[0] = k * dt
             if master is not None:
-                master.device.close()
-                master.link.close()
-            if master_process is not None:
-                master_process.close()
-            slave.link.close()
-            world.close()
+                master.tick(sim_time[0])
+                slave.tick(sim_time[0])
+            else:
+                now = clock()
+                cycle_start[0] = now - start
+                slave.tick(now)
+            world.contact_wrench()
+            recorder.record()
+            if k % 100 == 99:
+                if bar is not None:
+                    bar.update(100)
+                if master_process is not None:
+                    master_process.check()
+            if pacer is not None:
+                pacer.wait()
+            else:
+                recorder.flush_block()
+        wall = clock() - start  # the loop's, before the master's hand-over and the clearances
+        steal = steal_since(steal_before)
+        if master_process is not None:
+            record = master_process.stop()
+        signals = recorder.series()
+    finally:
+        stop.restore()
+        recorder.close()
+        if bar is not None:
+            bar.close()
+        if master is not None:
+            master.device.close()
+            master.link.close()
+        if master_process is not None:
+            master_process.close()
+        slave.link.close()
+        world.close()
 
     # After the loop's signal handlers are gone: a second Ctrl-C interrupts what follows.
     signals.update(clearances(world, robot, scenario.obstacles, signals["q"]))
