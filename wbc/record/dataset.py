@@ -69,8 +69,10 @@ QUANTILE_KEYS = tuple(f"q{int(round(q * 100)):02d}" for q in QUANTILES)
 #: which would preempt a control loop on the same machine (and the children the caller spawns
 #: inherit it). libx264 leaves scheduling alone (tests/test_dataset.py checks it).
 VCODEC, PIX_FMT, GOP, CRF, PRESET = "libx264", "yuv420p", 2, 23, "veryfast"
-#: Pixels sampled per picture (a regular grid) for the image quantiles.
+#: Pixels sampled per picture (a regular grid) for the image quantiles, and the most pictures kept
+#: for them (a regular subsample of the episode's: memory stays bounded however long the episode).
 IMAGE_QUANTILE_SAMPLES = 2048
+IMAGE_QUANTILE_PICTURES = 256
 EPISODE_MODES = ("clutch", "run")
 
 _JOINTS = [name.split("_")[0] for name in a2085.JOINT_NAMES]
@@ -214,7 +216,8 @@ def feature_stats(values: np.ndarray) -> dict[str, np.ndarray]:
 class ImageStats:
     """Per-channel statistics of the pictures of one camera, in [0, 1] and shaped (3, 1, 1) as
     LeRobot's: exact min, max, mean and std over every pixel, quantiles over a regular grid of
-    :data:`IMAGE_QUANTILE_SAMPLES` pixels of each picture; ``count`` is the number of pictures."""
+    :data:`IMAGE_QUANTILE_SAMPLES` pixels of every ``stride``-th picture, the stride doubling whenever
+    more than :data:`IMAGE_QUANTILE_PICTURES` would be kept; ``count`` is the number of pictures."""
 
     def __init__(self) -> None:
         self.count = 0
@@ -223,6 +226,8 @@ class ImageStats:
         self._min = np.full(3, 255.0)
         self._max = np.zeros(3)
         self._samples: list[np.ndarray] = []
+        self._stride = 1
+        self._pixels = 0
 
     def add(self, image: np.ndarray) -> None:
         pixels = image.reshape(-1, 3)
@@ -231,8 +236,12 @@ class ImageStats:
         self._sum_sq += (as_float**2).sum(axis=0)
         self._min = np.minimum(self._min, pixels.min(axis=0))
         self._max = np.maximum(self._max, pixels.max(axis=0))
-        step = max(1, len(pixels) // IMAGE_QUANTILE_SAMPLES)
-        self._samples.append(pixels[::step])
+        if self.count % self._stride == 0:
+            step = max(1, len(pixels) // IMAGE_QUANTILE_SAMPLES)
+            self._samples.append(pixels[::step].copy())
+            if len(self._samples) > IMAGE_QUANTILE_PICTURES:
+                self._samples = self._samples[::2]
+                self._stride *= 2
         self.count += 1
         self._pixels = len(pixels)
 
