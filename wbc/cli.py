@@ -8,6 +8,8 @@ import math
 import sys
 from pathlib import Path
 
+from wbc.dataset_commands import add_commands, add_dataset_options, dataset_request
+
 DEFAULT_OUT = Path("out")
 KEY_ENV = "WBC_TELEOP_KEY"
 
@@ -90,9 +92,12 @@ def _link(args: argparse.Namespace, master: bool):
 
 
 def _scenario(args: argparse.Namespace):
-    from sim.scenario import load_scenario
+    from sim.scenario import ScenarioError, load_scenario
 
-    return load_scenario(args.scenario)
+    try:
+        return load_scenario(args.scenario)
+    except (ScenarioError, FileNotFoundError) as error:
+        raise SystemExit(f"teleop: {error}") from None
 
 
 def _print_metrics(metrics: dict, paths: dict[str, Path]) -> None:
@@ -110,8 +115,15 @@ def _sim(args: argparse.Namespace) -> int:
     from wbc.runtime.session import run_sim
 
     out = args.out
+    dataset = dataset_request(args)
     run = run_sim(
-        _scenario(args), out, fast=args.fast, viewer=args.viewer, video=args.video, progress=not args.quiet
+        _scenario(args),
+        out,
+        fast=args.fast,
+        viewer=args.viewer,
+        video=args.video,
+        progress=not args.quiet,
+        dataset=dataset,
     )
     mode = "unpaced" if args.fast else "paced in real time at 1 kHz"
     print(f"simulated teleoperation session ({mode}), {run.metrics['duration_s']:.1f} s:")
@@ -121,6 +133,7 @@ def _sim(args: argparse.Namespace) -> int:
 
 def _demo(args: argparse.Namespace) -> int:
     args.scenario, args.fast, args.viewer, args.video, args.quiet = None, False, False, False, False
+    args.dataset = None
     return _sim(args)
 
 
@@ -144,6 +157,7 @@ def _master(args: argparse.Namespace) -> int:
         args.remote,
         link=link,
         feedback_timeout=args.feedback_timeout,
+        out_dir=args.out,
     )
     print(json.dumps(result, indent=2))
     return 0
@@ -154,7 +168,15 @@ def _slave(args: argparse.Namespace) -> int:
 
     key, link = _link(args, master=False)
     metrics = run_slave(
-        _scenario(args), link.address, args.backend, key, args.out, args.duration, args.remote, link=link
+        _scenario(args),
+        link.address,
+        args.backend,
+        key,
+        args.out,
+        args.duration,
+        args.remote,
+        link=link,
+        dataset=dataset_request(args),
     )
     print(json.dumps(metrics, indent=2))
     if args.out is not None:
@@ -167,6 +189,10 @@ def _bench(args: argparse.Namespace) -> int:
         from wbc.bench.ik import main as bench_main
     elif args.which == "link":
         from wbc.bench.link import main as bench_main
+    elif args.which == "memory":
+        from wbc.bench.memory import main as bench_main
+    elif args.which == "recorder":
+        from wbc.bench.recorder import main as bench_main
     else:
         from wbc.bench.cycle import main as bench_main
     return bench_main(args.rest)
@@ -177,6 +203,8 @@ def _replay(args: argparse.Namespace) -> int:
     from wbc.record.plots import plot_run
 
     signals, metrics = read_log(args.log)
+    if "q" not in signals:
+        raise SystemExit(f"teleop: {args.log} is a master's log (no arm signals): nothing to re-plot")
     out = args.out if args.out is not None else args.log.parent / "replay"
     out.mkdir(parents=True, exist_ok=True)
     import numpy as np
@@ -255,6 +283,7 @@ def build_parser() -> argparse.ArgumentParser:
         "paced runs put the simulated Touch in a process of its own",
     )
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_dataset_options(sim)
     sim.set_defaults(run=_sim)
 
     master = sub.add_parser("master", help="the master side alone, sending to a slave process")
@@ -271,6 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     master.add_argument("--lib", help="path to libHD.so (default: $WBC_LIBHD, then the system library)")
     master.add_argument("--duration", type=float, help="seconds to run (default: the scenario's, or forever)")
+    master.add_argument("--out", type=Path, help="write metrics.json and log.mcap (every cycle) here on exit")
     master.set_defaults(run=_master)
 
     slave = sub.add_parser("slave", help="the controller and the arm, serving a master process")
@@ -281,13 +311,15 @@ def build_parser() -> argparse.ArgumentParser:
     slave.add_argument("--scenario", type=Path, help="scenario JSON (obstacles, retargeting, controller)")
     slave.add_argument("--duration", type=float, help="seconds to run (default: until SIGINT/SIGTERM)")
     _link_arguments(slave, master=False)
+    add_dataset_options(slave)
     slave.set_defaults(run=_slave)
 
     bench = sub.add_parser(
         "bench",
-        help="benchmarks: `ik` (QP IK vs placo/pink/mink), `cycle` (full cycle) or `link` (UDP vs Zenoh)",
+        help="benchmarks: `ik` (QP IK vs placo/pink/mink), `cycle` (full cycle), `link` (UDP vs Zenoh), "
+        "`memory` (RSS slope of a long paced run) or `recorder` (what recording costs the paced loop)",
     )
-    bench.add_argument("which", choices=("ik", "cycle", "link"))
+    bench.add_argument("which", choices=("ik", "cycle", "link", "memory", "recorder"))
     bench.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see its --help)")
     bench.set_defaults(run=_bench)
 
@@ -295,6 +327,8 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("log", type=Path, help="log.mcap of a run")
     replay.add_argument("--out", type=Path, help="folder for the plots (default: LOG's folder/replay)")
     replay.set_defaults(run=_replay)
+
+    add_commands(sub)
 
     models = sub.add_parser("models", help="model cross-check table (Pinocchio vs MuJoCo vs HEBI)")
     models.add_argument("--configs", type=int, default=50, help="random configurations (default 50)")
@@ -315,7 +349,7 @@ def main(argv: list[str] | None = None) -> int:
     except SessionError as error:
         print(f"teleop: error: {error}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:  # before a loop's own handler is in place (start-up): no traceback
+    except KeyboardInterrupt:  # SIGINT before a run's loop took it over (set-up) or during a second one
         print("teleop: interrupted", file=sys.stderr)
         return 130
 

@@ -4,7 +4,12 @@
 ``teleop slave`` runs :func:`run_slave` (the controller and the MuJoCo or HEBI arm). The link is UDP
 (``wbc.link.udp``) or Zenoh (``wbc.link.zenoh_link``), with the same sessions either way. Each loop
 is paced at the control rate and stops cleanly on SIGINT/SIGTERM; the slave then writes
-``metrics.json`` with the packet counters into its output folder.
+``metrics.json`` with the packet counters and ``log.mcap`` into its output folder (and appends to a
+LeRobot dataset if asked).
+
+Nothing grows with the run: the slave records every cycle into the bounded ring of a
+:class:`~wbc.record.recorder.Recorder` that streams to disk in the slack of each period, and its
+statistics are computed from that recording after the loop; the master keeps only counters.
 
 - The master says so in one line and fails (:class:`SessionError`) when no slave has answered, or the
   slave has stopped answering, for ``feedback_timeout`` seconds; the operator's keys (when stdin is a
@@ -18,12 +23,11 @@ from __future__ import annotations
 
 import json
 import math
-import signal
 import sys
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -35,13 +39,26 @@ from sim.world import MujocoWorld, Table
 from wbc.control.controller import TeleopController
 from wbc.link.packets import Status
 from wbc.link.transports import LinkOptions, open_link
+from wbc.record.log import write_log
+from wbc.record.recorder import Recorder, layout_path
 from wbc.runtime.errors import SessionError
 from wbc.runtime.histogram import LogHistogram
 from wbc.runtime.master_station import MasterStation
 from wbc.runtime.operator_keys import HELP, apply_key, terminal_keys
 from wbc.runtime.pacing import RateKeeper
 from wbc.runtime.park import park
-from wbc.runtime.session import SlaveStation, controller_settings, table_obstacle
+from wbc.runtime.session import (
+    RECORDING,
+    SlaveStation,
+    append_to_dataset,
+    bind_signals,
+    controller_settings,
+    table_obstacle,
+)
+from wbc.runtime.stop import StopRequest, stop_on_signals
+
+if TYPE_CHECKING:
+    from wbc.record.dataset import DatasetRequest
 
 #: Default seconds without feedback after which a master gives up.
 FEEDBACK_TIMEOUT_S = 5.0
@@ -49,31 +66,18 @@ FEEDBACK_TIMEOUT_S = 5.0
 KEY_EVERY = 20
 
 
-class _Stop:
-    """Set by SIGINT/SIGTERM; the loops poll it once per cycle."""
-
-    def __init__(self) -> None:
-        self.requested = False
-
-    def __call__(self, signum: int, frame: object) -> None:
-        self.requested = True
-
-
-@contextmanager
-def _stop_on_signals() -> Iterator[_Stop]:
-    stop = _Stop()
-    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield stop
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-
-def _run_paced(tick: Callable[[float], bool | None], dt: float, duration: float | None, stop: _Stop) -> int:
+def _run_paced(
+    tick: Callable[[float], bool | None],
+    dt: float,
+    duration: float | None,
+    stop: StopRequest,
+    after_work: Callable[[float], object] | None = None,
+    idle: Callable[[], object] | None = None,
+) -> int:
     """Call ``tick(now)`` every ``dt`` until ``duration`` has elapsed, a stop is requested or ``tick``
-    returns True; returns the number of deadline misses."""
-    pacer = RateKeeper(dt)
+    returns True; returns the number of deadline misses (``after_work`` and ``idle`` as in
+    :class:`RateKeeper`)."""
+    pacer = RateKeeper(dt, after_work=after_work, idle=idle)
     end = math.inf if duration is None else time.monotonic() + duration
     while not stop.requested and (now := time.monotonic()) < end:
         if tick(now):
@@ -96,8 +100,11 @@ def run_master(
     remote: bool = False,
     link: LinkOptions | None = None,
     feedback_timeout: float = FEEDBACK_TIMEOUT_S,
+    out_dir: Path | None = None,
 ) -> dict:
     """Stream the master to the slave until the duration ends or a signal arrives; returns counters.
+    With ``out_dir``, records every cycle as the slave does (:func:`record_master`) and writes
+    ``metrics.json`` (the counters) and ``log.mcap`` there.
 
     Raises SessionError when the slave has not answered for ``feedback_timeout`` seconds."""
     settings = controller_settings(scenario)
@@ -126,8 +133,10 @@ def run_master(
     failure: str | None = None
     start = time.monotonic()
     cycle = [0]
+    recorder = Recorder(out_dir / RECORDING) if out_dir is not None else None
+    step, idle = (station.tick, None) if recorder is None else record_master(station, recorder)
 
-    with _stop_on_signals() as stop, terminal_keys() as keys:
+    with stop_on_signals() as stop, terminal_keys() as keys:
         if keys is not None:
             _say(f"teleop: {HELP}")
 
@@ -135,7 +144,7 @@ def run_master(
 
         def tick(now: float) -> bool:
             nonlocal failure
-            station.tick(now)
+            step(now)
             cycle[0] += 1
             if end.counters.sessions != sessions[0]:
                 sessions[0] = end.counters.sessions
@@ -158,19 +167,57 @@ def run_master(
             return False
 
         try:
-            misses = _run_paced(tick, settings.dt, duration, stop)
+            misses = _run_paced(tick, settings.dt, duration, stop, idle=idle)
         finally:
             touch.close()
             end.close()
-    if failure is not None:
-        raise SessionError(failure)
-    return {
+            if recorder is not None:
+                recorder.close()
+    result = {
         "deadline_misses": misses,
         "clutch_withheld": station.clutch_withheld,
         "force_requests_acknowledged": station.force_request.acknowledged,
         "force_requests_given_up": station.force_request.given_up,
         "link": end.counters.as_dict(),
     }
+    if recorder is not None:
+        result["cycles"] = recorder.count
+        (out_dir / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
+        write_log(out_dir / "log.mcap", recorder.series(), result)
+        (out_dir / RECORDING).unlink(missing_ok=True)
+        layout_path(out_dir / RECORDING).unlink(missing_ok=True)
+    if failure is not None:
+        raise SessionError(failure)
+    return result
+
+
+def record_master(station: MasterStation, recorder: Recorder) -> tuple[Callable[[float], None], Callable]:
+    """Bind the master's signals — ``t`` (s since the first cycle), the stylus ``master_pos`` (m) and
+    ``buttons``, the force the slave commanded (``master_command``) and the one rendered after the
+    passivity layer (``master_force``, N, Touch frame), ``po_energy`` (J) — and return the loop's
+    ``tick(now)`` that records each cycle and the ``idle`` that writes the recording's blocks."""
+    t, position, buttons = np.zeros(1), np.full(3, np.nan), np.zeros(1)
+    recorder.bind("t", t)
+    recorder.bind("master_pos", position)
+    recorder.bind("buttons", buttons)
+    recorder.bind("master_command", station.command)
+    recorder.bind("master_force", station.rendered)
+    recorder.bind_scalar("po_energy", lambda: station.passivity.energy)
+    recorder.allocate()
+    start: list[float] = []
+
+    def tick(now: float) -> None:
+        if not start:
+            start.append(now)
+        station.tick(now)
+        t[0] = now - start[0]
+        sample = station.sample
+        if sample is not None:
+            position[:] = sample.position
+            buttons[0] = sample.buttons
+        recorder.record()
+
+    return tick, recorder.flush_block
 
 
 def _operator_keys(station: MasterStation, typed: str, now: float) -> None:
@@ -215,8 +262,10 @@ def run_slave(
     duration: float | None = None,
     remote: bool = False,
     link: LinkOptions | None = None,
+    dataset: DatasetRequest | None = None,
 ) -> dict:
-    """Serve the master until the duration ends or a signal arrives; writes metrics.json.
+    """Serve the master until the duration ends or a signal arrives; writes metrics.json and log.mcap
+    into ``out_dir`` and appends the session to ``dataset`` when given.
 
     On the real arm (``backend`` "hebi") the arm is parked before its modules are released, however
     the loop ends; an exception in the loop is then raised as a SessionError naming it."""
@@ -224,6 +273,7 @@ def run_slave(
     settings = controller_settings(scenario)
     table = Table()
     arm: Backend
+    world: MujocoWorld | None = None
     if backend == "mujoco":
         world = MujocoWorld(scenario.obstacles, control_dt=settings.dt, table=table)
         world.reset(np.array(scenario.robot.q0))
@@ -244,16 +294,23 @@ def run_slave(
         arm.close()
         raise
     station = SlaveStation(controller, arm, end, advance=advance)
-    cycle_us: list[float] = []
+    recorder = Recorder(out_dir / RECORDING if out_dir is not None else None)
+    elapsed = np.zeros(1)
+    loop_us = np.zeros(1)
+    bind_signals(recorder, station, None, world, elapsed)
+    recorder.bind_late("loop_us", loop_us)
+    recorder.allocate()
     receive = LogHistogram()
     travel = [0.0]
     last_tool = np.array(controller.output.tool_position)
-
     sessions = [0]
 
     def tick(now: float) -> None:
+        elapsed[0] = now - start
         station.tick(now)
-        cycle_us.append(float(controller.output.compute_us[0]))
+        if world is not None:
+            world.contact_wrench()
+        recorder.record()
         if end.counters.sessions != sessions[0]:
             sessions[0] = end.counters.sessions
             _say(f"teleop: session {sessions[0]} open, with the master at {_peer_name(end)}")
@@ -262,32 +319,39 @@ def run_slave(
         travel[0] += math.dist(tool, last_tool)
         last_tool[:] = tool
 
+    def after_work(work_s: float) -> None:
+        loop_us[0] = 1e6 * work_s
+        recorder.complete()
+
     station.start()
     last_tool[:] = controller.output.tool_position
     start = time.monotonic()
     fault: BaseException | None = None
     misses = 0
-    with _stop_on_signals() as stop:
+    with stop_on_signals() as stop:
         try:
-            misses = _run_paced(tick, settings.dt, duration, stop)
+            misses = _run_paced(tick, settings.dt, duration, stop, after_work, recorder.flush_block)
         except Exception as error:  # noqa: BLE001 — parked, then reported as one line
             fault = error
         finally:
             if advance is None:  # a real arm: never released while it may move
                 why = "signal" if stop.requested else "duration over" if fault is None else "fault"
                 park(controller, arm, f"slave stopping ({why})")
+            recorder.close()
             arm.close()
             end.close()
     if fault is not None:
         raise SessionError(f"the slave's control loop failed: {type(fault).__name__}: {fault}") from fault
-    cycles = np.array(cycle_us) if cycle_us else np.zeros(1)
+    wall = time.monotonic() - start
+    signals = recorder.series()
+    cycles = signals["cycle_us"][:, 0] if len(signals["t"]) else np.zeros(1)
     counters = end.counters
     force = controller.force
     metrics = {
         "backend": backend,
         "link": options.kind,
-        "duration_s": time.monotonic() - start,
-        "cycles": len(cycle_us),
+        "duration_s": wall,
+        "cycles": recorder.count,
         "cycle_median_us": float(np.median(cycles)),
         "cycle_p99_us": float(np.percentile(cycles, 99)),
         "link_median_us": receive.quantile(0.5),
@@ -307,8 +371,19 @@ def run_slave(
         "force_scale": force.force_scale_goal,
         "force_feedback": force.enabled,
         "force_controls": counters.controls,
+        "recorder_forced_flushes": recorder.forced_flushes,
     }
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+        log_metrics = metrics | {
+            "force_scale": settings.force_scale,
+            "rotation": settings.rotation_matrix.ravel().tolist(),
+            "scenario": scenario.to_dict(),
+        }
+        write_log(out_dir / "log.mcap", signals, log_metrics)
+        (out_dir / RECORDING).unlink(missing_ok=True)  # log.mcap now holds it
+        layout_path(out_dir / RECORDING).unlink(missing_ok=True)
+    if dataset is not None:
+        metrics["dataset"] = str(append_to_dataset(dataset, signals, scenario.obstacles))
     return metrics

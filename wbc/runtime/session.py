@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -41,11 +42,15 @@ from wbc.record.clearance import SelfClearance
 from wbc.record.log import write_log
 from wbc.record.metrics import compute_metrics
 from wbc.record.plots import plot_run
-from wbc.record.recorder import Recorder
+from wbc.record.recorder import Recorder, layout_path
 from wbc.runtime.force_control import apply_force_control
 from wbc.runtime.master_station import MasterJob, MasterProcess, MasterRecord, MasterStation
 from wbc.runtime.pacing import RateKeeper
 from wbc.runtime.steal import steal_seconds, steal_since
+from wbc.runtime.stop import StopRequest
+
+if TYPE_CHECKING:
+    from wbc.record.dataset import DatasetRequest
 
 #: A paced run's cycle 0 starts this long after the master process is told to go (s), so both are ready.
 START_DELAY_S = 0.05
@@ -53,6 +58,8 @@ START_DELAY_S = 0.05
 #: before the loop: seeded at the start of the delay instead, cycle 0 took 15–25 % longer (median of 8
 #: runs, four times), the caches having cooled over the wait.
 SEED_LEAD_S = 0.005
+#: The stream of recorded cycles in the output folder while a run lasts (log.mcap replaces it).
+RECORDING = "recording.f64"
 # The status bits as plain ints: combining IntFlag members costs microseconds per cycle.
 _ENGAGED, _WATCHDOG_TRIPPED, _FORCE_FEEDBACK = (
     int(Status.ENGAGED),
@@ -147,13 +154,15 @@ class SimRun:
     paths: dict[str, Path] = field(default_factory=dict)
 
 
-def _bind_signals(
+def bind_signals(
     recorder: Recorder,
     slave: SlaveStation,
     master: MasterStation | None,
-    world: MujocoWorld,
+    world: MujocoWorld | None,
     t: np.ndarray,
 ) -> None:
+    """Bind the session's signals (:mod:`wbc.record.metrics` names them): the slave station's, the
+    true contact force when the arm is simulated (``world``), the master's when it runs here."""
     out = slave.controller.output
     reference = slave.controller.joint_reference.reference
     state = slave.backend.read()  # the backend refills this same object every cycle
@@ -177,7 +186,8 @@ def _bind_signals(
     recorder.bind("ik_ok", out.flags[2:3])
     recorder.bind("governed", out.flags[4:5])
     recorder.bind("wrench", out.wrench)
-    recorder.bind("contact_force", world.contact_wrench()[:3])
+    if world is not None:
+        recorder.bind("contact_force", world.contact_wrench()[:3])
     recorder.bind("cycle_us", out.compute_us)
     recorder.bind("stage_us", out.stage_us)
     recorder.bind("master_command", out.master_force)  # what the slave commands the Touch to render
@@ -197,8 +207,16 @@ def run_sim(
     video: bool = False,
     progress: bool = True,
     robot: RobotModel | None = None,
+    dataset: DatasetRequest | None = None,
 ) -> SimRun:
-    """The simulated session end to end (module docstring); writes outputs when ``out_dir`` is given."""
+    """The simulated session end to end (module docstring); writes outputs when ``out_dir`` is given
+    and appends the run to a LeRobot dataset when ``dataset`` is.
+
+    Every cycle is recorded into the bounded ring of a :class:`~wbc.record.recorder.Recorder` that
+    streams to disk (``out_dir/recording.f64``, else a temporary file), so memory does not grow with
+    the duration; SIGINT or SIGTERM ends the loop after the current cycle and everything recorded
+    until then is evaluated and written, as at the end of the scenario.
+    """
     robot = robot if robot is not None else load_robot()
     settings = controller_settings(scenario)
     dt = settings.dt
@@ -227,7 +245,7 @@ def run_sim(
             touch, master_link, dt, settings.passivity, advance=touch.step, damping=settings.master_damping
         )
     else:
-        capacity = 2 * n_cycles + 1000  # the slave's loop lags the master's clock by its deadline misses
+        cycles = 2 * n_cycles + 1000  # the slave's loop lags the master's clock by its deadline misses
         waypoints = tuple(scenario.master.waypoints)
         job = MasterJob(
             waypoints,
@@ -236,20 +254,29 @@ def run_sim(
             settings.passivity,
             net,
             max_age,
-            capacity,
-            settings.master_damping,
+            cycles,
+            damping=settings.master_damping,
         )
 
-    recorder = Recorder(n_cycles)
-    _bind_signals(recorder, slave, master, world, sim_time)
+    recorder = Recorder(out_dir / RECORDING if out_dir is not None else None)
+    bind_signals(recorder, slave, master, world, sim_time)
+    cycle_start = np.zeros(1)  # paced: each cycle's start, s after cycle 0's
+    loop_us = np.zeros(1)  # paced: each loop iteration's work, known after its row is recorded
+    if not fast:
+        recorder.bind("elapsed", cycle_start)
+        recorder.bind_late("loop_us", loop_us)
     recorder.allocate()
-    elapsed = np.zeros(n_cycles)  # paced: each cycle's start, s after cycle 0's
+
+    def after_work(work_s: float) -> None:
+        loop_us[0] = 1e6 * work_s
+        recorder.complete()
 
     bar = _progress(n_cycles, progress)
     pacer = None
     steal_before = None  # paced runs: the hypervisor's steal time when the loop starts
     start = clock()
     record: MasterRecord | None = None
+    stop = StopRequest().install()
     try:
         if job is not None:
             master_process = MasterProcess(job)
@@ -261,17 +288,19 @@ def run_sim(
             steal_before = steal_seconds()
             while clock() < start:
                 pass
-            pacer = RateKeeper(dt)
+            pacer = RateKeeper(dt, after_work=after_work, idle=recorder.flush_block)
         else:
             slave.start()
         for k in range(n_cycles):
+            if stop.requested:
+                break
             sim_time[0] = k * dt
             if master is not None:
                 master.tick(sim_time[0])
                 slave.tick(sim_time[0])
             else:
                 now = clock()
-                elapsed[k] = now - start
+                cycle_start[0] = now - start
                 slave.tick(now)
             world.contact_wrench()
             recorder.record()
@@ -282,12 +311,16 @@ def run_sim(
                     master_process.check()
             if pacer is not None:
                 pacer.wait()
+            else:
+                recorder.flush_block()
         wall = clock() - start  # the loop's, before the master's hand-over and the clearances
         steal = steal_since(steal_before)
         if master_process is not None:
             record = master_process.stop()
-        distances = clearances(world, robot, scenario.obstacles, recorder.series()["q"])
+        signals = recorder.series()
     finally:
+        stop.restore()
+        recorder.close()
         if bar is not None:
             bar.close()
         if master is not None:
@@ -298,12 +331,11 @@ def run_sim(
         slave.link.close()
         world.close()
 
-    signals = recorder.series()
-    signals.update(distances)
+    # After the loop's signal handlers are gone: a second Ctrl-C interrupts what follows.
+    signals.update(clearances(world, robot, scenario.obstacles, signals["q"]))
+    elapsed = signals.pop("elapsed", None)
     if record is not None:
-        signals.update(record.at(elapsed[: len(signals["t"])]))
-    if pacer is not None and len(pacer.work_s) == len(signals["t"]):
-        signals["loop_us"] = 1e6 * np.asarray(pacer.work_s)[:, None]  # each iteration's whole work
+        signals.update(record.at(elapsed[:, 0]))
     metrics = compute_metrics(
         signals,
         controller.limits,
@@ -334,13 +366,33 @@ def run_sim(
         retarget_rejections=controller.retargeter.counters.rejected,
         passivity_activations=activations,
         min_passivity_energy_j=float(np.min(signals["po_energy"])) if len(signals["t"]) else 0.0,
+        recorder_forced_flushes=recorder.forced_flushes,
+        stopped_by_signal=stop.signal is not None,
     )
     run = SimRun(metrics, signals)
     if out_dir is not None:
-        run.paths = write_outputs(out_dir, signals, metrics, settings, dt)
+        run.paths = write_outputs(out_dir, signals, metrics, settings, dt, scenario)
         if video:
             run.paths["video"] = render_video(world, signals, out_dir)
+        (out_dir / RECORDING).unlink(missing_ok=True)  # log.mcap now holds it (the views stay mapped)
+        layout_path(out_dir / RECORDING).unlink(missing_ok=True)
+    if dataset is not None:
+        run.paths["dataset"] = append_to_dataset(dataset, signals, scenario.obstacles)
     return run
+
+
+def append_to_dataset(
+    request: DatasetRequest, signals: dict[str, np.ndarray], obstacles: tuple[Obstacle, ...]
+) -> Path:
+    """Append a recorded run to a LeRobot dataset, its pictures rendered from the recorded joint
+    positions in the scenario's scene (:class:`sim.render.CameraRig`), after the run."""
+    from sim.render import CameraRig
+
+    cameras = CameraRig(obstacles, request.width, request.height)
+    try:
+        return request.append(signals, cameras)
+    finally:
+        cameras.close()
 
 
 def clearances(
@@ -385,9 +437,16 @@ def link_statistics(receive_us: np.ndarray) -> dict[str, float]:
 
 
 def write_outputs(
-    out_dir: Path, signals: dict[str, np.ndarray], metrics: dict, settings: ControllerSettings, dt: float
+    out_dir: Path,
+    signals: dict[str, np.ndarray],
+    metrics: dict,
+    settings: ControllerSettings,
+    dt: float,
+    scenario: Scenario | None = None,
 ) -> dict[str, Path]:
-    """metrics.json, the four plots and log.mcap into ``out_dir``."""
+    """metrics.json, the four plots and log.mcap into ``out_dir`` (the log's ``/metrics`` message adds
+    the force scale, the rotation and the scenario, so that the log alone can be re-plotted or
+    exported)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {"metrics": out_dir / "metrics.json", "log": out_dir / "log.mcap"}
     paths["metrics"].write_text(json.dumps(metrics, indent=2) + "\n")
@@ -397,7 +456,8 @@ def write_outputs(
         paths["log"],
         signals,
         metrics
-        | {"force_scale": settings.force_scale, "rotation": settings.rotation_matrix.ravel().tolist()},
+        | {"force_scale": settings.force_scale, "rotation": settings.rotation_matrix.ravel().tolist()}
+        | ({"scenario": scenario.to_dict()} if scenario is not None else {}),
     )
     return paths
 
@@ -405,17 +465,21 @@ def write_outputs(
 def render_video(
     world: MujocoWorld, signals: dict[str, np.ndarray], out_dir: Path, fps: float = 30.0
 ) -> Path:
-    """Re-render the recorded joint trajectory offscreen (after the run, so it costs the loop nothing)."""
+    """Re-render the recorded joint trajectory offscreen (after the run, so it costs the loop nothing):
+    only the recorded cycles that begin a frame are placed and rendered."""
     import mujoco
 
     from sim.render import FrameRecorder
+    from wbc.record.dataset import episode_rows
 
     recorder = FrameRecorder(world.model, out_dir / "frames", name="teleop", fps=fps)
     data = world.data
     qpos = [world.model.joint(name).qposadr[0] for name in a2085.JOINT_NAMES]
-    for t, q in zip(signals["t"][:, 0], signals["q"], strict=True):
-        data.time = t
-        data.qpos[qpos] = q
+    t_all = np.asarray(signals["t"][:, 0])
+    rows = episode_rows(t_all, np.ones(len(t_all), bool), int(round(fps)), "run")
+    for j, row in enumerate(rows[0] if rows else ()):
+        data.time = t_all[0] + j / fps  # the frame's time (its cycle begins within a period of it)
+        data.qpos[qpos] = signals["q"][row]
         mujoco.mj_forward(world.model, data)
         recorder.capture(data)
     paths = recorder.close()
