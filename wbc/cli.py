@@ -10,6 +10,7 @@ from pathlib import Path
 
 DEFAULT_OUT = Path("out")
 KEY_ENV = "WBC_TELEOP_KEY"
+LIVE_HELP = "stream the arm, target, forces and timings to a browser (prints the http:// address to open)"
 
 HEADLINE = (
     "position_rms_mm",
@@ -63,13 +64,32 @@ def _print_metrics(metrics: dict, paths: dict[str, Path]) -> None:
         print(f"  {name:<12s} {path}")
 
 
+def _live(args: argparse.Namespace, out: Path | None):
+    """The live view's options when ``--live`` was given (the stream is also kept as OUT/live.rrd)."""
+    if not getattr(args, "live", False):
+        return None
+    from wbc.runtime.live import LiveOptions
+
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    return LiveOptions(rrd_path=out / "live.rrd" if out is not None else None)
+
+
 def _sim(args: argparse.Namespace) -> int:
     from wbc.runtime.session import run_sim
 
     out = args.out
     run = run_sim(
-        _scenario(args), out, fast=args.fast, viewer=args.viewer, video=args.video, progress=not args.quiet
+        _scenario(args),
+        out,
+        fast=args.fast,
+        viewer=args.viewer,
+        video=args.video,
+        progress=not args.quiet,
+        live=_live(args, out),
     )
+    if getattr(args, "live", False) and out is not None:
+        run.paths["live"] = out / "live.rrd"
     mode = "unpaced" if args.fast else "paced in real time at 1 kHz"
     print(f"simulated teleoperation session ({mode}), {run.metrics['duration_s']:.1f} s:")
     _print_metrics(run.metrics, run.paths)
@@ -95,7 +115,14 @@ def _slave(args: argparse.Namespace) -> int:
     from wbc.runtime.remote import run_slave
 
     metrics = run_slave(
-        _scenario(args), args.listen, args.backend, _key(args), args.out, args.duration, args.remote
+        _scenario(args),
+        args.listen,
+        args.backend,
+        _key(args),
+        args.out,
+        args.duration,
+        args.remote,
+        live=_live(args, args.out),
     )
     print(json.dumps(metrics, indent=2))
     if args.out is not None:
@@ -164,6 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
         "paced runs put the simulated Touch in a process of its own",
     )
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
+    sim.add_argument("--live", action="store_true", help=LIVE_HELP)
     sim.set_defaults(run=_sim)
 
     master = sub.add_parser("master", help="the master side alone, sending to a slave process")
@@ -192,6 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     slave.add_argument("--key", help=f"shared HMAC key, >= 16 characters (default: ${KEY_ENV}, else none)")
     slave.add_argument("--duration", type=float, help="seconds to run (default: until SIGINT/SIGTERM)")
     slave.add_argument("--remote", action="store_true", help="peer on another host: ages from round trips")
+    slave.add_argument("--live", action="store_true", help=LIVE_HELP)
     slave.set_defaults(run=_slave)
 
     bench = sub.add_parser(

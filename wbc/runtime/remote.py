@@ -22,9 +22,10 @@ from robots.interfaces import Backend, MasterDevice
 from robots.model import load_robot
 from sim.scenario import Scenario
 from sim.touch_sim import SimulatedTouch
-from sim.world import MujocoWorld, Table
+from sim.world import MujocoWorld, Table, scene_spec
 from wbc.control.controller import TeleopController
 from wbc.link.udp import AgeCheck, UdpLink
+from wbc.runtime.live import LiveOptions, open_live
 from wbc.runtime.master_station import MasterStation
 from wbc.runtime.pacing import RateKeeper
 from wbc.runtime.session import SlaveStation, controller_settings, table_obstacle
@@ -105,8 +106,10 @@ def run_slave(
     out_dir: Path | None = None,
     duration: float | None = None,
     remote: bool = False,
+    live: LiveOptions | None = None,
 ) -> dict:
-    """Serve the master on ``listen`` until the duration ends or a signal arrives; writes metrics.json."""
+    """Serve the master on ``listen`` until the duration ends or a signal arrives; writes metrics.json.
+    ``live`` streams the arm to the browser meanwhile (:mod:`wbc.runtime.live`)."""
     robot = load_robot()
     settings = controller_settings(scenario)
     table = Table()
@@ -127,10 +130,21 @@ def run_slave(
     link = UdpLink.slave_end(host=listen[0], port=listen[1], key=key, age_check=age)
     station = SlaveStation(controller, arm, link, advance=advance)
     cycle_us: list[float] = []
+    stream = None
+    if live is not None:
+        model = world.model if backend == "mujoco" else scene_spec(scenario.obstacles, table=table).compile()
+        try:
+            stream = open_live(live, station, model, None, lambda: math.nan, cycles=None)
+        except BaseException:
+            arm.close()
+            link.close()
+            raise
 
     def tick(now: float) -> None:
         station.tick(now)
         cycle_us.append(float(controller.output.compute_us[0]))
+        if stream is not None:
+            stream.tick(now - start)
 
     station.start()
     start = time.monotonic()
@@ -140,6 +154,8 @@ def run_slave(
         finally:
             arm.close()
             link.close()
+            if stream is not None:
+                stream.close()
     cycles = np.array(cycle_us) if cycle_us else np.zeros(1)
     counters = link.counters
     metrics = {

@@ -16,6 +16,7 @@ it), so such a run is reproducible.
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -42,6 +43,7 @@ from wbc.record.log import write_log
 from wbc.record.metrics import compute_metrics
 from wbc.record.plots import plot_run
 from wbc.record.recorder import Recorder
+from wbc.runtime.live import LiveOptions, open_live
 from wbc.runtime.master_station import MasterJob, MasterProcess, MasterRecord, MasterStation
 from wbc.runtime.pacing import RateKeeper
 from wbc.runtime.steal import steal_seconds, steal_since
@@ -181,8 +183,10 @@ def run_sim(
     video: bool = False,
     progress: bool = True,
     robot: RobotModel | None = None,
+    live: LiveOptions | None = None,
 ) -> SimRun:
-    """The simulated session end to end (module docstring); writes outputs when ``out_dir`` is given."""
+    """The simulated session end to end (module docstring); writes outputs when ``out_dir`` is given;
+    ``live`` streams it to the browser while it runs (:mod:`wbc.runtime.live`)."""
     robot = robot if robot is not None else load_robot()
     settings = controller_settings(scenario)
     dt = settings.dt
@@ -217,8 +221,12 @@ def run_sim(
     recorder.allocate()
     elapsed = np.zeros(n_cycles)  # paced: each cycle's start, s after cycle 0's
 
-    bar = _progress(n_cycles, progress)
     pacer = None
+    stream = None
+    if live is not None:  # started before the master process: its start-up is then nobody's deadline
+        last_work_us = lambda: 1e6 * pacer.work_s[-1] if pacer is not None and pacer.work_s else math.nan  # noqa: E731
+        stream = open_live(live, slave, world.model, world.contact_wrench()[:3], last_work_us, n_cycles)
+    bar = _progress(n_cycles, progress)
     steal_before = None  # paced runs: the hypervisor's steal time when the loop starts
     start = clock()
     record: MasterRecord | None = None
@@ -247,6 +255,8 @@ def run_sim(
                 slave.tick(now)
             world.contact_wrench()
             recorder.record()
+            if stream is not None:
+                stream.tick(sim_time[0])
             if k % 100 == 99:
                 if bar is not None:
                     bar.update(100)
@@ -269,6 +279,8 @@ def run_sim(
             master_process.close()
         slave.link.close()
         world.close()
+        if stream is not None:
+            stream.close()
 
     signals = recorder.series()
     signals.update(distances)

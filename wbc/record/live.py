@@ -1,0 +1,562 @@
+"""The live view: a running session streamed to Rerun's web viewer, which a browser on this host opens.
+
+Two halves, so that the 1 kHz loop pays for a copy and nothing else:
+
+- :class:`LiveStream` (in the loop's process) is bound once to the live buffers it shows (numpy arrays
+  their owners refill in place, as the :class:`~wbc.record.recorder.Recorder` is). :meth:`LiveStream.tick`
+  counts cycles and every ``stride``-th one (``stride = round(1 / (rate_hz · dt))``: 50 Hz of a 1 kHz
+  loop is every 20th) copies them with one ``np.concatenate`` into the next row of a ring in shared
+  memory, then publishes the row count. No allocation, no system call, no lock.
+- A child process (a fresh interpreter, ``python -m wbc.record.live``, niced so that the loops win the
+  core) owns Rerun: it serves the recording over gRPC on 127.0.0.1 and Rerun's web viewer over HTTP,
+  draws the static scene once (the arm's URDF geometry, coloured as MuJoCo draws it; the table and the
+  obstacles), then polls the ring at the stream rate and logs each new row: the six joint transforms,
+  the tool target, the tracking error, the contact and reflected forces, the cycle and loop times.
+  The Python logging (tens of µs per entity) never holds the loop's interpreter lock.
+
+The ring protocol: row ``i`` of the run lives in slot ``i mod capacity``; the writer fills the slot, then
+stores ``i + 1`` in the header. The reader copies a slot and re-reads the header: a slot the writer may
+have reused meanwhile (it is ``capacity`` rows ahead) is counted as dropped, never shown torn. With
+``capacity`` = every frame of the run, nothing is ever dropped.
+
+The viewer gets all data logged before it connected (the gRPC server buffers it), so the page can be
+opened at any time during the run. With ``rrd_path`` the child also writes the stream to an .rrd file
+(``rerun live.rrd`` reopens it after the run).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import traceback
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from pathlib import Path
+from urllib.parse import quote
+
+import numpy as np
+
+#: The signals a live frame carries (name → values), bound by the runtime; see :class:`LiveStream`.
+LIVE_SIGNALS = {
+    "q": 6,  # measured joint positions (rad)
+    "q_ref": 6,  # the smoothed joint reference (rad)
+    "target_pos": 3,  # tool target (m, base frame)
+    "target_rot": 9,  # tool target orientation (row-major 3×3)
+    "ee_pos": 3,  # measured tool point (m)
+    "contact_force": 3,  # true contact force on the tool (N, base frame; NaN where unknown)
+    "wrench_force": 3,  # the force the controller reflects: sensed or estimated (N, base frame)
+    "master_force": 3,  # the force commanded to the Touch (N, Touch frame)
+    "engaged": 1,
+    "hold": 1,
+    "cycle_us": 1,  # the controller's compute time this cycle (µs)
+    "loop_us": 1,  # the loop iteration's whole work, the previous cycle (µs; NaN unpaced)
+}
+#: Default stream rate (Hz): smooth to the eye, 20 loop cycles per frame at 1 kHz.
+DEFAULT_RATE_HZ = 50.0
+#: How long the live process may take to start (imports, servers, the URDF) before it counts as failed (s).
+START_TIMEOUT_S = 60.0
+#: Arrow length per newton in the 3D view (m/N).
+FORCE_ARROW_M_PER_N = 0.01
+APPLICATION_ID = "wbc_teleop"
+
+
+class LiveViewError(RuntimeError):
+    """The live view could not start (rerun-sdk missing, a port refused, the child failed)."""
+
+
+@dataclass(frozen=True)
+class Primitive:
+    """One static shape of the scene, in the base frame: ``kind`` box | sphere | cylinder | capsule,
+    ``size`` MuJoCo's (half extents; radius; radius and half length), ``pos`` (m), ``quat_xyzw``,
+    ``rgba`` (0–1)."""
+
+    name: str
+    kind: str
+    size: tuple[float, ...]
+    pos: tuple[float, float, float]
+    quat_xyzw: tuple[float, float, float, float]
+    rgba: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class LiveScene:
+    """What the viewer draws besides the stream: the arm's URDF (geometry and kinematic tree), each
+    link's colour, the static primitives (table, obstacles), and the master→robot rotation and
+    force scale that map the Touch's force back to the base frame (f_robot = R·f_master / scale)."""
+
+    urdf: Path
+    joint_names: tuple[str, ...]
+    link_rgba: Mapping[str, tuple[float, float, float, float]] = field(default_factory=dict)
+    primitives: tuple[Primitive, ...] = ()
+    rotation: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+    force_scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class LiveJob:
+    """What the live process needs: the scene, the ring file and its shape, the row layout
+    (name → (first column, width); column 0 is t), the poll rate and the optional .rrd path."""
+
+    scene: LiveScene
+    ring_path: str
+    capacity: int
+    width: int
+    layout: Mapping[str, tuple[int, int]]
+    rate_hz: float
+    rrd_path: str | None
+
+
+@dataclass(frozen=True)
+class LiveReport:
+    """What the live process did: frames logged, frames it found overwritten (dropped)."""
+
+    frames: int
+    dropped: int
+
+
+def live_url(web_port: int, grpc_port: int, host: str = "127.0.0.1") -> str:
+    """The page to open: the web viewer, told to connect to the gRPC server of the recording."""
+    source = f"rerun+http://{host}:{grpc_port}/proxy"
+    return f"http://{host}:{web_port}/?url={quote(source, safe='')}"
+
+
+def _ring(path: str, capacity: int, width: int, mode: str) -> np.ndarray:
+    """The ring as a (1 + capacity, width) float64 map; row 0's first value is the rows written."""
+    return np.memmap(path, dtype=np.float64, mode=mode, shape=(1 + capacity, width))
+
+
+class LiveStream:
+    """The loop's side of the live view (module docstring).
+
+    ``signals`` maps every name of :data:`LIVE_SIGNALS` to its live array (refilled in place by its
+    owner); ``scalars`` may supply any of them instead as a getter called at each frame. ``dt`` is the
+    loop period; ``cycles`` the run's length if known (the ring then holds every frame of it), else the
+    ring holds the last 60 s. Construction starts the live
+    process and returns once it serves; :attr:`url` is the page to open. :meth:`close` ends it.
+    """
+
+    def __init__(
+        self,
+        scene: LiveScene,
+        signals: Mapping[str, np.ndarray],
+        dt: float,
+        scalars: Mapping[str, Callable[[], float]] | None = None,
+        rate_hz: float = DEFAULT_RATE_HZ,
+        cycles: int | None = None,
+        rrd_path: Path | None = None,
+    ) -> None:
+        if not (math.isfinite(rate_hz) and 0 < rate_hz <= 1.0 / dt):
+            raise ValueError(f"live rate must be in (0, {1.0 / dt:g}] Hz, got {rate_hz}")
+        scalars = dict(scalars or {})
+        self.stride = max(1, round(1.0 / (rate_hz * dt)))
+        if cycles is not None and cycles < 1:
+            raise ValueError(f"live view: a run of {cycles} cycles has nothing to show")
+        self.capacity = cycles // self.stride + 1 if cycles is not None else int(60.0 * rate_hz) + 1
+        layout: dict[str, tuple[int, int]] = {}
+        sources: list[np.ndarray] = []
+        column = 1  # column 0 is t
+        for name, width in LIVE_SIGNALS.items():
+            if name in scalars:
+                continue
+            if name not in signals:
+                raise ValueError(f"live view: signal {name!r} is not bound")
+            flat = signals[name].reshape(-1)
+            if flat.size != width:
+                raise ValueError(f"live view: signal {name!r} has {flat.size} values, expected {width}")
+            layout[name] = (column, width)
+            sources.append(flat)
+            column += width
+        arrays_end = column
+        self._scalars = []
+        for name, getter in scalars.items():
+            if name not in LIVE_SIGNALS or LIVE_SIGNALS[name] != 1:
+                raise ValueError(f"live view: {name!r} is not a scalar live signal")
+            layout[name] = (column, 1)
+            self._scalars.append((column, getter))
+            column += 1
+        self.width = column
+        ring_dir = "/dev/shm" if os.path.isdir("/dev/shm") else None
+        handle, self._ring_path = tempfile.mkstemp(prefix="wbc-live-", suffix=".ring", dir=ring_dir)
+        os.close(handle)
+        ring = _ring(self._ring_path, self.capacity, self.width, "w+")
+        self._ring = ring
+        self._header = ring[0]
+        # One view per slot and per slot's array block, built once: the loop indexes nothing.
+        self._rows = [ring[1 + i] for i in range(self.capacity)]
+        self._blocks = [row[1:arrays_end] for row in self._rows]
+        self._sources = sources
+        self._written = 0
+        self._countdown = 1  # the first cycle is a frame
+        self.report: LiveReport | None = None
+        self._process: subprocess.Popen | None = None
+        job = LiveJob(scene, self._ring_path, self.capacity, self.width, layout, rate_hz, _str(rrd_path))
+        try:
+            self._start(job)
+        except BaseException:
+            self._cleanup()
+            raise
+
+    def _start(self, job: LiveJob) -> None:
+        ours, theirs = socket.socketpair()
+        with theirs:
+            command = [sys.executable, "-m", "wbc.record.live", str(theirs.fileno())]
+            self._process = subprocess.Popen(command, pass_fds=(theirs.fileno(),))
+        self._connection = Connection(ours.detach())
+        self._connection.send(job)
+        self.url: str = self._expect("ready", START_TIMEOUT_S)
+
+    @property
+    def frames(self) -> int:
+        """Frames published so far."""
+        return self._written
+
+    def tick(self, t: float) -> None:
+        """One loop cycle at time ``t`` (s); every ``stride``-th publishes a frame (module docstring)."""
+        self._countdown -= 1
+        if self._countdown:
+            return
+        self._countdown = self.stride
+        i = self._written
+        slot = i % self.capacity
+        row = self._rows[slot]
+        row[0] = t
+        np.concatenate(self._sources, out=self._blocks[slot])
+        for column, getter in self._scalars:
+            row[column] = getter()
+        self._written = i + 1
+        self._header[0] = i + 1
+
+    def close(self) -> LiveReport | None:
+        """Let the live process log the last frames, flush and exit; returns its report (None, with a
+        one-line warning on stderr, if it failed: the live view never fails the run). Idempotent."""
+        if self._process is None:
+            return self.report
+        try:
+            self._connection.send(None)
+            self.report = self._expect("done", START_TIMEOUT_S)
+            self._process.wait(timeout=10.0)
+        except LiveViewError as error:
+            print(f"live view: {error}", file=sys.stderr)
+        finally:
+            self._cleanup()
+        return self.report
+
+    def _cleanup(self) -> None:
+        process, self._process = self._process, None
+        if process is not None and process.poll() is None:
+            process.terminate()
+            process.wait(timeout=10.0)
+        connection = getattr(self, "_connection", None)
+        if connection is not None:
+            connection.close()
+        try:
+            os.unlink(self._ring_path)
+        except FileNotFoundError:
+            pass
+
+    def _expect(self, what: str, timeout: float):
+        try:
+            if not self._connection.poll(timeout):
+                raise LiveViewError(f"the live process sent no {what} within {timeout:.0f} s")
+            kind, payload = self._connection.recv()
+        except (EOFError, OSError) as error:
+            raise LiveViewError(f"the live process ended before sending its {what} ({error!r})") from error
+        if kind == "error":
+            raise LiveViewError(payload)
+        return payload
+
+
+def _str(path: Path | None) -> str | None:
+    return None if path is None else str(path)
+
+
+# ---------------------------------------------------------------------------------------------- child
+
+
+def _free_port() -> int:
+    """A TCP port free on 127.0.0.1 now (the OS's pick; Rerun is handed the number)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def _rgba8(rgba: tuple[float, ...]) -> list[int]:
+    return [round(255 * max(0.0, min(1.0, c))) for c in rgba]
+
+
+class _Painter:
+    """The child's Rerun side: the static scene once, then one frame per ring row."""
+
+    def __init__(self, job: LiveJob) -> None:
+        try:
+            import rerun as rr
+            import rerun.blueprint as rrb
+            import rerun.urdf as rru
+        except ImportError as error:
+            raise LiveViewError(
+                f"the live view needs rerun-sdk ({error}); install it with `pip install wbc-teleop[live]`"
+            ) from None
+        self.rr = rr
+        self.job = job
+        scene = job.scene
+        rec = rr.RecordingStream(APPLICATION_ID)
+        self.rec = rec
+        grpc_port, web_port = _free_port(), _free_port()
+        server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=grpc_port)
+        sinks = [server] if job.rrd_path is None else [server, rr.FileSink(job.rrd_path)]
+        rec.set_sinks(*sinks, default_blueprint=self._blueprint(rrb))
+        rr.serve_web_viewer(web_port=web_port, open_browser=False)
+        self.url = live_url(web_port, grpc_port)
+
+        rec.log_file_from_path(scene.urdf, static=True)
+        rec.flush()
+        tree = rru.UrdfTree.from_file_path(scene.urdf)
+        joints = {joint.name: joint for joint in tree.joints()}
+        missing = [name for name in scene.joint_names if name not in joints]
+        if missing:
+            raise LiveViewError(f"the URDF {scene.urdf} has no joints {missing}")
+        # Each joint's transform at angle θ: the URDF origin (translation p, rotation q₀) then θ about the
+        # joint axis a, i.e. quaternion q₀ ⊗ (a·sin(θ/2), cos(θ/2)); q₀ and p are Rerun's own at θ = 0.
+        self.joint_origin_xyzw = np.empty((len(scene.joint_names), 4))
+        self.joint_translation = np.empty((len(scene.joint_names), 3))
+        self.joint_axis = np.empty((len(scene.joint_names), 3))
+        self.parent_frames, self.child_frames = [], []
+        for i, name in enumerate(scene.joint_names):
+            joint = joints[name]
+            origin = joint.compute_transform(0.0, clamp=False)
+            self.joint_origin_xyzw[i] = origin.quaternion.as_arrow_array().to_numpy(zero_copy_only=False)[0]
+            self.joint_translation[i] = origin.translation.as_arrow_array().to_numpy(zero_copy_only=False)[0]
+            self.joint_axis[i] = joint.axis
+            self.parent_frames.append(joint.parent_link)
+            self.child_frames.append(joint.child_link)
+        self._colour_links(tree)
+        for primitive in scene.primitives:
+            self._log_primitive(primitive)
+        rec.log("/plots/tracking", rr.SeriesLines(names=["tool (mm)", "joints, max (mrad)"]), static=True)
+        rec.log(
+            "/plots/force",
+            rr.SeriesLines(names=["contact (true)", "sensed/estimated", "to the Touch"]),
+            static=True,
+        )
+        rec.log("/plots/timing", rr.SeriesLines(names=["controller", "loop"]), static=True)
+        self.rotation = np.array(scene.rotation, dtype=float).reshape(3, 3)
+        self.force_scale = scene.force_scale if scene.force_scale > 0 else 1.0
+        self.frames = 0
+
+    @staticmethod
+    def _blueprint(rrb):
+        scene = rrb.Spatial3DView(
+            origin="/",
+            contents=["+ /**", "- /plots/**"],
+            name="arm",
+            spatial_information=rrb.archetypes.SpatialInformation(target_frame="base_link"),
+            eye_controls=rrb.EyeControls3D(
+                position=[1.1, -1.0, 0.75], look_target=[0.25, 0.0, 0.15], eye_up=[0.0, 0.0, 1.0]
+            ),
+        )
+        plots = rrb.Vertical(
+            rrb.TimeSeriesView(origin="/plots/tracking", name="tracking error"),
+            rrb.TimeSeriesView(origin="/plots/force", name="forces (N)"),
+            rrb.TimeSeriesView(origin="/plots/timing", name="cycle and loop (µs)"),
+        )
+        return rrb.Blueprint(rrb.Horizontal(scene, plots, column_shares=[3, 2]), collapse_panels=True)
+
+    def _colour_links(self, tree) -> None:
+        """Paint the URDF loader's collision shapes solid in the colours MuJoCo draws them."""
+        rr = self.rr
+        kinds = {"box": rr.Boxes3D, "cylinder": rr.Cylinders3D, "sphere": rr.Ellipsoids3D}
+        for link, rgba in self.job.scene.link_rgba.items():
+            for path in tree.get_collision_geometry_paths(link):
+                archetype = next((a for kind, a in kinds.items() if f"/{kind}/" in path), None)
+                if archetype is not None:
+                    self.rec.log(
+                        path,
+                        archetype.from_fields(colors=[_rgba8(rgba)], fill_mode=rr.components.FillMode.Solid),
+                        static=True,
+                    )
+
+    def _log_primitive(self, p: Primitive) -> None:
+        rr = self.rr
+        colour = [_rgba8(p.rgba)]
+        solid = rr.components.FillMode.Solid
+        if p.kind == "box":
+            shape = rr.Boxes3D(
+                centers=[p.pos],
+                half_sizes=[p.size[:3]],
+                quaternions=[p.quat_xyzw],
+                colors=colour,
+                fill_mode=solid,
+            )
+        elif p.kind == "sphere":
+            shape = rr.Ellipsoids3D(
+                centers=[p.pos], half_sizes=[[p.size[0]] * 3], colors=colour, fill_mode=solid
+            )
+        elif p.kind == "cylinder":
+            shape = rr.Cylinders3D(
+                centers=[p.pos],
+                radii=[p.size[0]],
+                lengths=[2 * p.size[1]],
+                quaternions=[p.quat_xyzw],
+                colors=colour,
+                fill_mode=solid,
+            )
+        elif p.kind == "capsule":
+            # Rerun's capsule runs from its translation along +z; MuJoCo's is centred on its position.
+            axis = _quat_matrix(p.quat_xyzw)[:, 2]
+            start = np.asarray(p.pos) - p.size[1] * axis
+            shape = rr.Capsules3D(
+                translations=[start],
+                radii=[p.size[0]],
+                lengths=[2 * p.size[1]],
+                quaternions=[p.quat_xyzw],
+                colors=colour,
+            )
+        else:
+            raise LiveViewError(f"scene primitive {p.name!r}: unknown kind {p.kind!r}")
+        self.rec.log(f"/scene/{p.name}", shape, rr.CoordinateFrame("base_link"), static=True)
+
+    def paint(self, row: np.ndarray) -> None:
+        """Log one frame (a copied ring row)."""
+        rr, rec = self.rr, self.rec
+        layout = self.job.layout
+
+        def value(name: str) -> np.ndarray:
+            start, width = layout[name]
+            return row[start : start + width]
+
+        t = float(row[0])
+        rec.set_time("time", duration=t)
+        q = value("q")
+        if np.all(np.isfinite(q)):
+            half = 0.5 * q[:, None]
+            rotation = _quat_multiply(
+                self.joint_origin_xyzw, np.hstack([self.joint_axis * np.sin(half), np.cos(half)])
+            )
+            rec.send_columns(
+                "/arm/joints",
+                indexes=[rr.TimeColumn("time", duration=[t] * len(q))],
+                columns=rr.Transform3D.columns(
+                    translation=self.joint_translation,
+                    quaternion=rotation,
+                    parent_frame=self.parent_frames,
+                    child_frame=self.child_frames,
+                ),
+            )
+        frame = rr.CoordinateFrame("base_link")
+        target, tool = value("target_pos"), value("ee_pos")
+        axes = value("target_rot").reshape(3, 3).T * 0.05  # rows: the target's x, y, z axes, 5 cm
+        rec.log(
+            "/scene/target",
+            rr.Points3D([target], radii=[0.01], colors=[[40, 200, 80]], labels=["target"]),
+            frame,
+        )
+        rec.log(
+            "/scene/target/axes",
+            rr.Arrows3D(
+                origins=[target] * 3, vectors=axes, colors=[[230, 60, 60], [60, 200, 60], [60, 90, 230]]
+            ),
+            frame,
+        )
+        rec.log("/scene/tracking_error", rr.LineStrips3D([[tool, target]], colors=[[250, 220, 60]]), frame)
+        contact = value("contact_force")
+        reflected = self.rotation @ value("master_force") / self.force_scale
+        for path, force, rgb in (
+            ("/scene/contact_force", contact, [255, 140, 0]),
+            ("/scene/reflected_force", reflected, [170, 80, 255]),
+        ):
+            vectors = [force * FORCE_ARROW_M_PER_N] if np.all(np.isfinite(force)) else np.zeros((0, 3))
+            rec.log(path, rr.Arrows3D(origins=[tool] * len(vectors), vectors=vectors, colors=[rgb]), frame)
+        tracking = (1e3 * np.linalg.norm(target - tool), 1e3 * np.max(np.abs(value("q_ref") - q)))
+        forces = (
+            np.linalg.norm(contact),
+            np.linalg.norm(value("wrench_force")),
+            np.linalg.norm(value("master_force")),
+        )
+        rec.log("/plots/tracking", rr.Scalars(tracking))
+        rec.log("/plots/force", rr.Scalars(forces))
+        rec.log("/plots/timing", rr.Scalars((value("cycle_us")[0], value("loop_us")[0])))
+        self.frames += 1
+
+    def close(self) -> None:
+        self.rec.flush()
+
+
+def _quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise Hamilton products a ⊗ b of (n, 4) quaternions stored x, y, z, w."""
+    ax, ay, az, aw = a.T
+    bx, by, bz, bw = b.T
+    return np.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=1,
+    )
+
+
+def _quat_matrix(xyzw: tuple[float, float, float, float]) -> np.ndarray:
+    x, y, z, w = xyzw
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _serve(job: LiveJob, connection: Connection) -> None:
+    """The child: start Rerun, report the URL, log every published row until told to stop (or the parent
+    is gone), then the rest, and report."""
+    try:
+        os.nice(10)
+        painter = _Painter(job)
+        ring = _ring(job.ring_path, job.capacity, job.width, "r")
+        connection.send(("ready", painter.url))
+        period = 1.0 / job.rate_hz
+        done = dropped = 0
+        stopping = False
+        while True:
+            try:
+                stopping = stopping or connection.poll()
+            except (EOFError, OSError):
+                stopping = True
+            written = int(ring[0, 0])
+            for i in range(done, written):
+                if written - i > job.capacity:
+                    dropped += 1
+                    continue
+                row = np.array(ring[1 + i % job.capacity])
+                if int(ring[0, 0]) - i > job.capacity:  # reused while it was being copied
+                    dropped += 1
+                    continue
+                painter.paint(row)
+            done = max(done, written)
+            if stopping:
+                break
+            time.sleep(period)
+        painter.close()
+        connection.send(("done", LiveReport(painter.frames, dropped)))
+    except BaseException as error:  # noqa: BLE001 — whatever stops the child is reported to the parent
+        message = str(error) if isinstance(error, LiveViewError) else traceback.format_exc()
+        try:
+            connection.send(("error", message))
+        except OSError:
+            pass
+    finally:
+        connection.close()
+
+
+if __name__ == "__main__":  # the child of LiveStream: its end of the socket pair is argv[1]
+    from wbc.record import live  # the package's classes, not __main__'s, so pickles resolve
+
+    channel = Connection(int(sys.argv[1]))
+    live._serve(channel.recv(), channel)

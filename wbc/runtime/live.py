@@ -1,0 +1,119 @@
+"""The live view's hook into the running system: what a slave station shows, and the scene around it.
+
+:func:`open_live` binds a :class:`~wbc.runtime.session.SlaveStation`'s live buffers (the measured
+and reference joints, the tool target and pose, the forces, the timings) to a
+:class:`~wbc.record.live.LiveStream`, and describes the scene from the MuJoCo model the simulation
+runs (or would run, for the real arm): each arm link's colour and the table and obstacle geoms, so
+the viewer draws what MuJoCo simulates — not a second description kept in step by hand.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import mujoco
+import numpy as np
+
+from robots import a2085
+from wbc.record.live import DEFAULT_RATE_HZ, LiveScene, LiveStream, Primitive
+
+if TYPE_CHECKING:
+    from wbc.runtime.session import SlaveStation
+
+_KINDS = {
+    int(mujoco.mjtGeom.mjGEOM_BOX): "box",
+    int(mujoco.mjtGeom.mjGEOM_SPHERE): "sphere",
+    int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cylinder",
+    int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule",
+}
+
+
+@dataclass(frozen=True)
+class LiveOptions:
+    """``teleop … --live``: the stream rate (Hz), where to keep the stream as .rrd (None: nowhere), and
+    where the page's address is announced."""
+
+    rate_hz: float = DEFAULT_RATE_HZ
+    rrd_path: Path | None = None
+    announce: Callable[[str], None] = lambda url: print(f"live view: open {url}", file=sys.stderr, flush=True)
+
+
+def scene_from_model(model: mujoco.MjModel, rotation: np.ndarray, force_scale: float) -> LiveScene:
+    """The live scene of a compiled :func:`sim.world.scene_spec` model: the URDF's links in their
+    MuJoCo colours, and every world geom but the floor plane (the table and the obstacles)."""
+    link_rgba: dict[str, tuple[float, float, float, float]] = {}
+    primitives = []
+    for g in range(model.ngeom):
+        body = int(model.geom_bodyid[g])
+        rgba = tuple(float(c) for c in model.geom_rgba[g])
+        if body != 0:
+            link_rgba.setdefault(model.body(body).name, rgba)
+            continue
+        kind = _KINDS.get(int(model.geom_type[g]))
+        if kind is None:  # the floor plane: the viewer's grid stands for it
+            continue
+        w, x, y, z = (float(v) for v in model.geom_quat[g])
+        primitives.append(
+            Primitive(
+                name=model.geom(g).name.replace("/", "_") or f"geom_{g}",
+                kind=kind,
+                size=tuple(float(s) for s in model.geom_size[g]),
+                pos=tuple(float(p) for p in model.geom_pos[g]),
+                quat_xyzw=(x, y, z, w),
+                rgba=rgba,
+            )
+        )
+    return LiveScene(
+        urdf=a2085.URDF_PATH,
+        joint_names=a2085.JOINT_NAMES,
+        link_rgba=link_rgba,
+        primitives=tuple(primitives),
+        rotation=tuple(float(v) for v in np.asarray(rotation).ravel()),
+        force_scale=float(force_scale),
+    )
+
+
+def open_live(
+    options: LiveOptions,
+    station: SlaveStation,
+    model: mujoco.MjModel,
+    contact_force: np.ndarray | None,
+    loop_us: Callable[[], float],
+    cycles: int | None = None,
+) -> LiveStream:
+    """Start the live view of ``station`` (its controller's buffers, its backend's state), announce its
+    address and return it; ``contact_force`` is the true contact force buffer (None on real hardware),
+    ``loop_us()`` the previous loop iteration's work (µs), ``cycles`` the run's length if known."""
+    controller = station.controller
+    out = controller.output
+    state = station.state  # the backend refills this same object every cycle
+    signals = {
+        "q": state.q,
+        "q_ref": controller.smoother.reference.q,
+        "target_pos": out.target_position,
+        "target_rot": out.target_rotation,
+        "ee_pos": out.tool_position,
+        "contact_force": contact_force if contact_force is not None else np.full(3, np.nan),
+        "wrench_force": out.wrench[:3],
+        "master_force": out.master_force,
+        "engaged": out.flags[0:1],
+        "hold": out.flags[1:2],
+        "cycle_us": out.compute_us,
+    }
+    settings = controller.settings
+    scene = scene_from_model(model, settings.rotation_matrix, settings.force_scale)
+    stream = LiveStream(
+        scene,
+        signals,
+        settings.dt,
+        scalars={"loop_us": loop_us},
+        rate_hz=options.rate_hz,
+        cycles=cycles,
+        rrd_path=options.rrd_path,
+    )
+    options.announce(stream.url)
+    return stream
