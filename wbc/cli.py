@@ -138,7 +138,43 @@ def _bench(args: argparse.Namespace) -> int:
     return bench_main(args.rest)
 
 
+def _replay_to(args: argparse.Namespace) -> int:
+    """``teleop replay LOG --to mujoco|hebi``: play the log's joint references on an arm."""
+    from robots.model import load_robot
+    from wbc.runtime.replay import RecordingError, replay_to
+
+    out = args.out if args.out is not None else args.log.parent / "replay"
+    scenario = _scenario(args) if args.scenario is not None else None
+    try:
+        result = replay_to(
+            args.log,
+            args.to,
+            out,
+            load_robot(),
+            paced=not args.fast,
+            ease_scale=args.ease_scale,
+            scenario=scenario,
+        )
+    except (RecordingError, ImportError) as error:
+        print(f"teleop replay: {error}", file=sys.stderr)
+        return 2
+    except RuntimeError as error:  # HebiUnavailableError and the HEBI feedback errors
+        print(f"teleop replay: {str(error).splitlines()[0]}", file=sys.stderr)
+        return 2
+    m = result.metrics
+    how = "stopped by signal" if m["stopped_by_signal"] else "recording done"
+    print(
+        f"replayed {m['played_cycles']} of {m['recording_cycles']} cycles on {args.to} ({how}); "
+        f"ease-in {m['ease_in_s'] if m['ease_in_s'] is None else round(m['ease_in_s'], 3)} s, "
+        f"braked to rest in {m['brake_s']:.3f} s, then held and released"
+    )
+    print(json.dumps(m, indent=2))
+    return 0
+
+
 def _replay(args: argparse.Namespace) -> int:
+    if args.to is not None:
+        return _replay_to(args)
     from wbc.record.log import read_log
     from wbc.record.plots import plot_run
 
@@ -230,9 +266,28 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see its --help)")
     bench.set_defaults(run=_bench)
 
-    replay = sub.add_parser("replay", help="re-plot a run from its MCAP log")
+    replay = sub.add_parser(
+        "replay", help="re-plot a run from its MCAP log, or (--to) play its joint references on an arm"
+    )
     replay.add_argument("log", type=Path, help="log.mcap of a run")
-    replay.add_argument("--out", type=Path, help="folder for the plots (default: LOG's folder/replay)")
+    replay.add_argument(
+        "--out", type=Path, help="folder for the plots or the replay's log (default: LOG's folder/replay)"
+    )
+    replay.add_argument(
+        "--to",
+        choices=("mujoco", "hebi"),
+        help="play q_ref on this arm: a slow ease-in to the first pose, then the recording; SIGINT brakes",
+    )
+    replay.add_argument(
+        "--scenario", type=Path, help="with --to mujoco: the world and start pose (default scenario)"
+    )
+    replay.add_argument(
+        "--ease-scale",
+        type=float,
+        default=0.2,
+        help="share of the arm's velocity/acceleration/jerk limits the ease-in uses (default 0.2)",
+    )
+    replay.add_argument("--fast", action="store_true", help="with --to mujoco: unpaced, as fast as possible")
     replay.set_defaults(run=_replay)
 
     models = sub.add_parser("models", help="model cross-check table (Pinocchio vs MuJoCo vs HEBI)")
