@@ -133,6 +133,8 @@ def _slave(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     if args.which == "ik":
         from wbc.bench.ik import main as bench_main
+    elif args.which == "live":
+        from wbc.bench.live import main as bench_main
     else:
         from wbc.bench.cycle import main as bench_main
     return bench_main(args.rest)
@@ -260,9 +262,10 @@ def build_parser() -> argparse.ArgumentParser:
     slave.set_defaults(run=_slave)
 
     bench = sub.add_parser(
-        "bench", help="benchmarks: `ik` (QP IK vs placo/pink/mink) or `cycle` (full cycle)"
+        "bench",
+        help="benchmarks: `ik` (QP IK vs placo/pink/mink), `cycle` (full cycle), `live` (live view's cost)",
     )
-    bench.add_argument("which", choices=("ik", "cycle"))
+    bench.add_argument("which", choices=("ik", "cycle", "live"))
     bench.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see its --help)")
     bench.set_defaults(run=_bench)
 

@@ -221,16 +221,16 @@ def run_sim(
     recorder.allocate()
     elapsed = np.zeros(n_cycles)  # paced: each cycle's start, s after cycle 0's
 
+    bar = _progress(n_cycles, progress)
     pacer = None
     stream = None
-    if live is not None:  # started before the master process: its start-up is then nobody's deadline
-        last_work_us = lambda: 1e6 * pacer.work_s[-1] if pacer is not None and pacer.work_s else math.nan  # noqa: E731
-        stream = open_live(live, slave, world.model, world.contact_wrench()[:3], last_work_us, n_cycles)
-    bar = _progress(n_cycles, progress)
     steal_before = None  # paced runs: the hypervisor's steal time when the loop starts
     start = clock()
     record: MasterRecord | None = None
     try:
+        if live is not None:  # started before the master process: its start-up is then nobody's deadline
+            last_work_us = lambda: 1e6 * pacer.work_s[-1] if pacer is not None and pacer.work_s else math.nan  # noqa: E731
+            stream = open_live(live, slave, world.model, world.contact_wrench()[:3], last_work_us, n_cycles)
         if job is not None:
             master_process = MasterProcess(job)
             start = clock() + START_DELAY_S
@@ -279,8 +279,7 @@ def run_sim(
             master_process.close()
         slave.link.close()
         world.close()
-        if stream is not None:
-            stream.close()
+        live_report = stream.close() if stream is not None else None
 
     signals = recorder.series()
     signals.update(distances)
@@ -318,6 +317,8 @@ def run_sim(
         passivity_activations=activations,
         min_passivity_energy_j=float(np.min(signals["po_energy"])) if len(signals["t"]) else 0.0,
     )
+    if stream is not None:  # what reached the viewer: frames logged, frames the live process lost
+        metrics.update(live_frames=stream.frames, live_dropped=live_report.dropped if live_report else None)
     run = SimRun(metrics, signals)
     if out_dir is not None:
         run.paths = write_outputs(out_dir, signals, metrics, settings, dt)
