@@ -16,6 +16,7 @@ import re
 import select
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -150,6 +151,41 @@ def test_forces_and_errors_are_those_of_the_run(live_run):
         assert forces[0] == pytest.approx(np.linalg.norm(s["contact_force"][k]), abs=1e-9)
         assert forces[2] == pytest.approx(np.linalg.norm(s["master_command"][k]), abs=1e-9)
     assert max(f[0] for f in force["Scalars:scalars"]) > 1.0  # the run pressed on something
+
+
+def test_teleop_slave_live_streams_the_arm_it_serves(tmp_path):
+    """``teleop slave --live`` (run_slave): with no master the arm holds where it starts, and the
+    stream shows it there, one frame every 20 loop cycles; a slave has no true contact force to show."""
+    from wbc.runtime.remote import run_slave
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    scenario = load_scenario(None)
+    urls: list[str] = []
+    rrd = tmp_path / "live.rrd"
+    metrics = run_slave(
+        scenario, ("127.0.0.1", port), duration=1.0, live=LiveOptions(rrd_path=rrd, announce=urls.append)
+    )
+    assert len(urls) == 1 and metrics["packets_received"] == 0
+    entities = _columns(rrd)
+    times = entities["/scene/target"]["time"]
+    assert len(times) == (metrics["cycles"] + 19) // 20 and np.all(np.diff(times) > 0)
+    robot = load_robot()
+    data = robot.model.createData()
+    q0 = np.array(scenario.robot.q0)
+    pin.forwardKinematics(robot.model, data, q0)
+    pin.updateFramePlacements(robot.model, data)
+    joints = entities["/arm/joints"]
+    for i in range(len(joints["time"])):
+        parent, child = joints["Transform3D:parent_frame"][i][0], joints["Transform3D:child_frame"][i][0]
+        expected = data.oMf[robot.model.getFrameId(parent)].actInv(data.oMf[robot.model.getFrameId(child)])
+        np.testing.assert_allclose(joints["Transform3D:translation"][i][0], expected.translation, atol=1e-6)
+        x, y, z, w = joints["Transform3D:quaternion"][i][0]
+        np.testing.assert_allclose(
+            pin.Quaternion(w, x, y, z).toRotationMatrix(), expected.rotation, atol=2e-3
+        )
+    assert all(np.isnan(forces[0]) for forces in entities["/plots/force"]["Scalars:scalars"])
 
 
 def test_missing_signal_is_named_and_nothing_starts():

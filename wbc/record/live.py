@@ -338,13 +338,22 @@ class _Painter:
         self._colour_links(tree)
         for primitive in scene.primitives:
             self._log_primitive(primitive)
-        rec.log("/plots/tracking", rr.SeriesLines(names=["tool (mm)", "joints, max (mrad)"]), static=True)
+        orange, purple, blue, grey = [255, 140, 0], [170, 80, 255], [70, 150, 255], [160, 160, 160]
         rec.log(
-            "/plots/force",
-            rr.SeriesLines(names=["contact (true)", "sensed/estimated", "to the Touch"]),
+            "/plots/tracking",
+            rr.SeriesLines(names=["tool (mm)", "joints, max (mrad)"], colors=[[250, 220, 60], blue]),
             static=True,
         )
-        rec.log("/plots/timing", rr.SeriesLines(names=["controller", "loop"]), static=True)
+        rec.log(
+            "/plots/force",
+            rr.SeriesLines(
+                names=["contact (true)", "sensed/estimated", "to the Touch"], colors=[orange, grey, purple]
+            ),
+            static=True,
+        )
+        rec.log(
+            "/plots/timing", rr.SeriesLines(names=["controller", "loop"], colors=[blue, grey]), static=True
+        )
         self.rotation = np.array(scene.rotation, dtype=float).reshape(3, 3)
         self.force_scale = scene.force_scale if scene.force_scale > 0 else 1.0
         self.frames = 0
