@@ -188,6 +188,36 @@ def test_teleop_slave_live_streams_the_arm_it_serves(tmp_path):
     assert all(np.isnan(forces[0]) for forces in entities["/plots/force"]["Scalars:scalars"])
 
 
+def test_without_rerun_the_command_says_so_in_one_line(tmp_path):
+    """A ``rerun`` that fails to import (a stand-in package first on the path) stops ``teleop sim --live``
+    before the session starts, with one line naming the extra to install."""
+    hidden = tmp_path / "hidden" / "rerun"
+    hidden.mkdir(parents=True)
+    (hidden / "__init__.py").write_text('raise ImportError("rerun is hidden for this test")\n')
+    env = dict(os.environ, PYTHONPATH=f"{hidden.parent}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "wbc.cli",
+            "sim",
+            "--live",
+            "--fast",
+            "--quiet",
+            "--out",
+            str(tmp_path / "out"),
+        ],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "pip install wbc-teleop[live]" in done.stderr, done.stderr
+    assert "simulated teleoperation session" not in done.stdout
+
+
 def test_missing_signal_is_named_and_nothing_starts():
     scene = LiveScene(urdf=a2085.URDF_PATH, joint_names=a2085.JOINT_NAMES)
     signals = {name: np.zeros(width) for name, width in LIVE_SIGNALS.items() if name != "ee_pos"}

@@ -7,6 +7,10 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from wbc.runtime.live import LiveOptions
 
 DEFAULT_OUT = Path("out")
 KEY_ENV = "WBC_TELEOP_KEY"
@@ -64,7 +68,7 @@ def _print_metrics(metrics: dict, paths: dict[str, Path]) -> None:
         print(f"  {name:<12s} {path}")
 
 
-def _live(args: argparse.Namespace, out: Path | None):
+def _live(args: argparse.Namespace, out: Path | None) -> LiveOptions | None:
     """The live view's options when ``--live`` was given (the stream is also kept as OUT/live.rrd)."""
     if not getattr(args, "live", False):
         return None
@@ -76,18 +80,23 @@ def _live(args: argparse.Namespace, out: Path | None):
 
 
 def _sim(args: argparse.Namespace) -> int:
+    from wbc.record.live import LiveViewError
     from wbc.runtime.session import run_sim
 
     out = args.out
-    run = run_sim(
-        _scenario(args),
-        out,
-        fast=args.fast,
-        viewer=args.viewer,
-        video=args.video,
-        progress=not args.quiet,
-        live=_live(args, out),
-    )
+    try:
+        run = run_sim(
+            _scenario(args),
+            out,
+            fast=args.fast,
+            viewer=args.viewer,
+            video=args.video,
+            progress=not args.quiet,
+            live=_live(args, out),
+        )
+    except LiveViewError as error:
+        print(f"teleop sim: live view: {error}", file=sys.stderr)
+        return 2
     if getattr(args, "live", False) and out is not None:
         run.paths["live"] = out / "live.rrd"
     mode = "unpaced" if args.fast else "paced in real time at 1 kHz"
@@ -112,18 +121,23 @@ def _master(args: argparse.Namespace) -> int:
 
 
 def _slave(args: argparse.Namespace) -> int:
+    from wbc.record.live import LiveViewError
     from wbc.runtime.remote import run_slave
 
-    metrics = run_slave(
-        _scenario(args),
-        args.listen,
-        args.backend,
-        _key(args),
-        args.out,
-        args.duration,
-        args.remote,
-        live=_live(args, args.out),
-    )
+    try:
+        metrics = run_slave(
+            _scenario(args),
+            args.listen,
+            args.backend,
+            _key(args),
+            args.out,
+            args.duration,
+            args.remote,
+            live=_live(args, args.out),
+        )
+    except LiveViewError as error:
+        print(f"teleop slave: live view: {error}", file=sys.stderr)
+        return 2
     print(json.dumps(metrics, indent=2))
     if args.out is not None:
         print(f"metrics: {args.out / 'metrics.json'}")

@@ -7,7 +7,8 @@ whose only work is the live-less session's median loop work, spent spinning or o
 wbc/bench/machine_floor.py). Reported per run and as the median over the rounds: deadline misses, loop
 median/p99/max (µs), stalls over two periods, steal time; with the live view also the frames logged and
 dropped. Then, in this process, the cost of :meth:`~wbc.record.live.LiveStream.tick` per loop cycle
-(median of repeated timings of 100,000 calls, against an empty method call).
+(median of repeated timings of 100,000 calls, against an empty method call), and the live process's
+time to log one frame.
 
 Run as ``teleop bench live [--seconds 10] [--rounds 3] [--json FILE]`` or ``python -m wbc.bench.live``.
 """
@@ -71,6 +72,40 @@ def _tick_cost_ns(repeats: int = 7, calls: int = 100_000) -> tuple[float, float]
     return statistics.median(ticks), statistics.median(empties)
 
 
+def _paint_cost_ms(frames: int = 500) -> float:
+    """Wall time per frame (ms) the live process's painter takes to log a frame of the default scene
+    (to an .rrd file sink, in this process), median of five batches."""
+    import tempfile
+
+    from sim.world import scene_spec
+    from wbc.record.live import LiveJob, _Painter
+    from wbc.runtime.live import scene_from_model
+
+    scenario = load_scenario(None)
+    scene = scene_from_model(scene_spec(scenario.obstacles).compile(), np.eye(3), 1.0)
+    layout, column = {}, 1
+    for name, width in LIVE_SIGNALS.items():
+        layout[name] = (column, width)
+        column += width
+    row = np.zeros(column)
+    start = layout["q"][0]
+    row[start : start + 6] = scenario.robot.q0
+    start = layout["target_rot"][0]
+    row[start : start + 9] = np.eye(3).ravel()
+    with tempfile.TemporaryDirectory() as folder:
+        job = LiveJob(scene, "", 1, column, layout, 50.0, str(Path(folder) / "bench.rrd"))
+        painter = _Painter(job)
+        batches = []
+        for b in range(5):
+            begin = time.perf_counter()
+            for k in range(frames // 5):
+                row[0] = (b * frames // 5 + k) * 0.02
+                painter.paint(row)
+            batches.append(1e3 * (time.perf_counter() - begin) / (frames // 5))
+        painter.close()
+    return statistics.median(batches)
+
+
 def _median(rows: list[dict], key: str) -> float:
     values = [row[key] for row in rows if row.get(key) is not None]
     return float(np.median(values)) if values else float("nan")
@@ -103,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
             )
         print(f"round {r + 1}/{args.rounds} done", file=sys.stderr)
     tick_ns, empty_ns = _tick_cost_ns()
+    paint_ms = _paint_cost_ms()
 
     print(f"paced default scenario, {args.seconds:.0f} s a run, {args.rounds} interleaved rounds (1 kHz)")
     print(
@@ -132,9 +168,11 @@ def main(argv: list[str] | None = None) -> int:
             f"stalls {values['loop_stalls']:.0f}"
         )
     print(f"LiveStream.tick: {tick_ns:.0f} ns per loop cycle (an empty method call: {empty_ns:.0f} ns)")
+    print(f"the live process: {paint_ms:.2f} ms (wall) to log one frame")
     if args.json is not None:
         payload = {"seconds": args.seconds, "runs": runs, "medians": summary, "tick_ns": tick_ns}
         payload["empty_call_ns"] = empty_ns
+        payload["paint_ms"] = paint_ms
         args.json.write_text(json.dumps(payload, indent=2) + "\n")
     return 0
 
