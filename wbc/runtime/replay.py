@@ -6,8 +6,10 @@ Four phases, one paced loop at the backend's period:
    of the arm's velocity, acceleration and jerk), seeded from the *measured* state, moves the
    reference from where the arm is to the recording's first pose (arriving with its velocity): the
    start never jumps, however far the arm is from that pose.
-2. **Playback.** The recording's q_ref, q̇_ref, q̈_ref (the last two, where the log has them; else
-   zero), at its own timing: the sample in force at τ = time since playback began.
+2. **Playback.** The recording's q_ref, q̇_ref, q̈_ref (where the log lacks the last two, finite
+   differences of q_ref), at its own timing: the sample in force at τ = time since playback began,
+   counted in control periods (a deadline miss delays what follows by it rather than skipping
+   samples, as the session's own loop does).
 3. **Braked stop** (SIGINT/SIGTERM at any time, or the recording's end): a smoother at the arm's own
    limits is seeded with the reference state of the cycle and :meth:`~ReferenceSmoother.stop` brakes it
    to rest within the acceleration and jerk limits.
