@@ -7,11 +7,16 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from wbc.runtime.live import LiveOptions
 
 from wbc.dataset_commands import add_commands, add_dataset_options, dataset_request
 
 DEFAULT_OUT = Path("out")
 KEY_ENV = "WBC_TELEOP_KEY"
+LIVE_HELP = "stream the arm, target, forces and timings to a browser (prints the http:// address to open)"
 
 HEADLINE = (
     "position_rms_mm",
@@ -111,20 +116,39 @@ def _print_metrics(metrics: dict, paths: dict[str, Path]) -> None:
         print(f"  {name:<12s} {path}")
 
 
+def _live(args: argparse.Namespace, out: Path | None) -> LiveOptions | None:
+    """The live view's options when ``--live`` was given (the stream is also kept as OUT/live.rrd)."""
+    if not getattr(args, "live", False):
+        return None
+    from wbc.runtime.live import LiveOptions
+
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    return LiveOptions(rrd_path=out / "live.rrd" if out is not None else None)
+
+
 def _sim(args: argparse.Namespace) -> int:
+    from wbc.record.live import LiveViewError
     from wbc.runtime.session import run_sim
 
     out = args.out
     dataset = dataset_request(args)
-    run = run_sim(
-        _scenario(args),
-        out,
-        fast=args.fast,
-        viewer=args.viewer,
-        video=args.video,
-        progress=not args.quiet,
-        dataset=dataset,
-    )
+    try:
+        run = run_sim(
+            _scenario(args),
+            out,
+            fast=args.fast,
+            viewer=args.viewer,
+            video=args.video,
+            progress=not args.quiet,
+            dataset=dataset,
+            live=_live(args, out),
+        )
+    except LiveViewError as error:
+        print(f"teleop sim: live view: {error}", file=sys.stderr)
+        return 2
+    if getattr(args, "live", False) and out is not None:
+        run.paths["live"] = out / "live.rrd"
     mode = "unpaced" if args.fast else "paced in real time at 1 kHz"
     print(f"simulated teleoperation session ({mode}), {run.metrics['duration_s']:.1f} s:")
     _print_metrics(run.metrics, run.paths)
@@ -164,20 +188,26 @@ def _master(args: argparse.Namespace) -> int:
 
 
 def _slave(args: argparse.Namespace) -> int:
+    from wbc.record.live import LiveViewError
     from wbc.runtime.remote import run_slave
 
     key, link = _link(args, master=False)
-    metrics = run_slave(
-        _scenario(args),
-        link.address,
-        args.backend,
-        key,
-        args.out,
-        args.duration,
-        args.remote,
-        link=link,
-        dataset=dataset_request(args),
-    )
+    try:
+        metrics = run_slave(
+            _scenario(args),
+            link.address,
+            args.backend,
+            key,
+            args.out,
+            args.duration,
+            args.remote,
+            link=link,
+            dataset=dataset_request(args),
+            live=_live(args, args.out),
+        )
+    except LiveViewError as error:
+        print(f"teleop slave: live view: {error}", file=sys.stderr)
+        return 2
     print(json.dumps(metrics, indent=2))
     if args.out is not None:
         print(f"metrics: {args.out / 'metrics.json'}")
@@ -193,12 +223,50 @@ def _bench(args: argparse.Namespace) -> int:
         from wbc.bench.memory import main as bench_main
     elif args.which == "recorder":
         from wbc.bench.recorder import main as bench_main
+    elif args.which == "live":
+        from wbc.bench.live import main as bench_main
     else:
         from wbc.bench.cycle import main as bench_main
     return bench_main(args.rest)
 
 
+def _replay_to(args: argparse.Namespace) -> int:
+    """``teleop replay LOG --to mujoco|hebi``: play the log's joint references on an arm."""
+    from robots.model import load_robot
+    from wbc.runtime.replay import RecordingError, replay_to
+
+    out = args.out if args.out is not None else args.log.parent / "replay"
+    scenario = _scenario(args) if args.scenario is not None else None
+    try:
+        result = replay_to(
+            args.log,
+            args.to,
+            out,
+            load_robot(),
+            paced=not args.fast,
+            ease_scale=args.ease_scale,
+            scenario=scenario,
+        )
+    except (RecordingError, ImportError) as error:
+        print(f"teleop replay: {error}", file=sys.stderr)
+        return 2
+    except RuntimeError as error:  # HebiUnavailableError and the HEBI feedback errors
+        print(f"teleop replay: {str(error).splitlines()[0]}", file=sys.stderr)
+        return 2
+    m = result.metrics
+    how = "stopped by signal" if m["stopped_by_signal"] else "recording done"
+    print(
+        f"replayed {m['played_cycles']} of {m['recording_cycles']} cycles on {args.to} ({how}); "
+        f"ease-in {m['ease_in_s'] if m['ease_in_s'] is None else round(m['ease_in_s'], 3)} s, "
+        f"braked to rest in {m['brake_s']:.3f} s, then held and released"
+    )
+    print(json.dumps(m, indent=2))
+    return 0
+
+
 def _replay(args: argparse.Namespace) -> int:
+    if args.to is not None:
+        return _replay_to(args)
     from wbc.record.log import read_log
     from wbc.record.plots import plot_run
 
@@ -284,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     add_dataset_options(sim)
+    sim.add_argument("--live", action="store_true", help=LIVE_HELP)
     sim.set_defaults(run=_sim)
 
     master = sub.add_parser("master", help="the master side alone, sending to a slave process")
@@ -312,20 +381,41 @@ def build_parser() -> argparse.ArgumentParser:
     slave.add_argument("--duration", type=float, help="seconds to run (default: until SIGINT/SIGTERM)")
     _link_arguments(slave, master=False)
     add_dataset_options(slave)
+    slave.add_argument("--live", action="store_true", help=LIVE_HELP)
     slave.set_defaults(run=_slave)
 
     bench = sub.add_parser(
         "bench",
         help="benchmarks: `ik` (QP IK vs placo/pink/mink), `cycle` (full cycle), `link` (UDP vs Zenoh), "
-        "`memory` (RSS slope of a long paced run) or `recorder` (what recording costs the paced loop)",
+        "`memory` (RSS slope of a long paced run), `recorder` (what recording costs the paced loop) or "
+        "`live` (what the live view costs)",
     )
-    bench.add_argument("which", choices=("ik", "cycle", "link", "memory", "recorder"))
+    bench.add_argument("which", choices=("ik", "cycle", "link", "memory", "recorder", "live"))
     bench.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see its --help)")
     bench.set_defaults(run=_bench)
 
-    replay = sub.add_parser("replay", help="re-plot a run from its MCAP log")
+    replay = sub.add_parser(
+        "replay", help="re-plot a run from its MCAP log, or (--to) play its joint references on an arm"
+    )
     replay.add_argument("log", type=Path, help="log.mcap of a run")
-    replay.add_argument("--out", type=Path, help="folder for the plots (default: LOG's folder/replay)")
+    replay.add_argument(
+        "--out", type=Path, help="folder for the plots or the replay's log (default: LOG's folder/replay)"
+    )
+    replay.add_argument(
+        "--to",
+        choices=("mujoco", "hebi"),
+        help="play q_ref on this arm: a slow ease-in to the first pose, then the recording; SIGINT brakes",
+    )
+    replay.add_argument(
+        "--scenario", type=Path, help="with --to mujoco: the world and start pose (default scenario)"
+    )
+    replay.add_argument(
+        "--ease-scale",
+        type=float,
+        default=0.2,
+        help="share of the arm's velocity/acceleration/jerk limits the ease-in uses (default 0.2)",
+    )
+    replay.add_argument("--fast", action="store_true", help="with --to mujoco: unpaced, as fast as possible")
     replay.set_defaults(run=_replay)
 
     add_commands(sub)

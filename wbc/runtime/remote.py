@@ -35,7 +35,7 @@ from robots.interfaces import Backend, MasterDevice
 from robots.model import load_robot
 from sim.scenario import Scenario
 from sim.touch_sim import SimulatedTouch
-from sim.world import MujocoWorld, Table
+from sim.world import MujocoWorld, Table, scene_spec
 from wbc.control.controller import TeleopController
 from wbc.link.packets import Status
 from wbc.link.transports import LinkOptions, open_link
@@ -43,6 +43,7 @@ from wbc.record.log import write_log
 from wbc.record.recorder import Recorder, layout_path
 from wbc.runtime.errors import SessionError
 from wbc.runtime.histogram import LogHistogram
+from wbc.runtime.live import LiveOptions, open_live
 from wbc.runtime.master_station import MasterStation
 from wbc.runtime.operator_keys import HELP, apply_key, terminal_keys
 from wbc.runtime.pacing import RateKeeper
@@ -263,9 +264,11 @@ def run_slave(
     remote: bool = False,
     link: LinkOptions | None = None,
     dataset: DatasetRequest | None = None,
+    live: LiveOptions | None = None,
 ) -> dict:
     """Serve the master until the duration ends or a signal arrives; writes metrics.json and log.mcap
-    into ``out_dir`` and appends the session to ``dataset`` when given.
+    into ``out_dir`` and appends the session to ``dataset`` when given; ``live`` streams the arm to the
+    browser meanwhile (:mod:`wbc.runtime.live`).
 
     On the real arm (``backend`` "hebi") the arm is parked before its modules are released, however
     the loop ends; an exception in the loop is then raised as a SessionError naming it."""
@@ -294,6 +297,15 @@ def run_slave(
         arm.close()
         raise
     station = SlaveStation(controller, arm, end, advance=advance)
+    stream = None
+    if live is not None:
+        model = world.model if world is not None else scene_spec(scenario.obstacles, table=table).compile()
+        try:
+            stream = open_live(live, station, model, None, lambda: math.nan, cycles=None)
+        except BaseException:
+            arm.close()
+            end.close()
+            raise
     recorder = Recorder(out_dir / RECORDING if out_dir is not None else None)
     elapsed = np.zeros(1)
     loop_us = np.zeros(1)
@@ -311,6 +323,8 @@ def run_slave(
         if world is not None:
             world.contact_wrench()
         recorder.record()
+        if stream is not None:
+            stream.tick(now - start)
         if end.counters.sessions != sessions[0]:
             sessions[0] = end.counters.sessions
             _say(f"teleop: session {sessions[0]} open, with the master at {_peer_name(end)}")
@@ -340,6 +354,8 @@ def run_slave(
             recorder.close()
             arm.close()
             end.close()
+            if stream is not None:
+                stream.close()
     if fault is not None:
         raise SessionError(f"the slave's control loop failed: {type(fault).__name__}: {fault}") from fault
     wall = time.monotonic() - start

@@ -16,6 +16,7 @@ it), so such a run is reproducible.
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -44,6 +45,7 @@ from wbc.record.metrics import compute_metrics
 from wbc.record.plots import plot_run
 from wbc.record.recorder import Recorder, layout_path
 from wbc.runtime.force_control import apply_force_control
+from wbc.runtime.live import LiveOptions, open_live
 from wbc.runtime.master_station import MasterJob, MasterProcess, MasterRecord, MasterStation
 from wbc.runtime.pacing import RateKeeper
 from wbc.runtime.steal import steal_seconds, steal_since
@@ -208,9 +210,11 @@ def run_sim(
     progress: bool = True,
     robot: RobotModel | None = None,
     dataset: DatasetRequest | None = None,
+    live: LiveOptions | None = None,
 ) -> SimRun:
-    """The simulated session end to end (module docstring); writes outputs when ``out_dir`` is given
-    and appends the run to a LeRobot dataset when ``dataset`` is.
+    """The simulated session end to end (module docstring); writes outputs when ``out_dir`` is given,
+    appends the run to a LeRobot dataset when ``dataset`` is, and streams it to the browser while it
+    runs when ``live`` is (:mod:`wbc.runtime.live`).
 
     Every cycle is recorded into the bounded ring of a :class:`~wbc.record.recorder.Recorder` that
     streams to disk (``out_dir/recording.f64``, else a temporary file), so memory does not grow with
@@ -273,11 +277,18 @@ def run_sim(
 
     bar = _progress(n_cycles, progress)
     pacer = None
+    stream = None
     steal_before = None  # paced runs: the hypervisor's steal time when the loop starts
     start = clock()
     record: MasterRecord | None = None
     stop = StopRequest().install()
     try:
+        if live is not None:  # started before the master process: its start-up is then nobody's deadline
+
+            def last_work_us() -> float:  # the previous loop iteration's work (paced runs)
+                return float(loop_us[0]) if pacer is not None else math.nan
+
+            stream = open_live(live, slave, world.model, world.contact_wrench()[:3], last_work_us, n_cycles)
         if job is not None:
             master_process = MasterProcess(job)
             start = clock() + START_DELAY_S
@@ -304,6 +315,8 @@ def run_sim(
                 slave.tick(now)
             world.contact_wrench()
             recorder.record()
+            if stream is not None:
+                stream.tick(sim_time[0])
             if k % 100 == 99:
                 if bar is not None:
                     bar.update(100)
@@ -330,6 +343,7 @@ def run_sim(
             master_process.close()
         slave.link.close()
         world.close()
+        live_report = stream.close() if stream is not None else None
 
     # After the loop's signal handlers are gone: a second Ctrl-C interrupts what follows.
     signals.update(clearances(world, robot, scenario.obstacles, signals["q"]))
@@ -369,6 +383,8 @@ def run_sim(
         recorder_forced_flushes=recorder.forced_flushes,
         stopped_by_signal=stop.signal is not None,
     )
+    if stream is not None:  # what reached the viewer: frames logged, frames the live process lost
+        metrics.update(live_frames=stream.frames, live_dropped=live_report.dropped if live_report else None)
     run = SimRun(metrics, signals)
     if out_dir is not None:
         run.paths = write_outputs(out_dir, signals, metrics, settings, dt, scenario)
