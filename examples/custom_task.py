@@ -22,11 +22,18 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from robots.a2085 import HOME
-from robots.configuration import Configuration
-from robots.model import load_robot
-from tasks import ConfigurationLimit, DampingTask, PositionTask, PostureTask, Task, VelocityLimit
-from wbc.ik.native import NativeIK
+from wbc import (
+    HOME,
+    Configuration,
+    ConfigurationLimit,
+    DampingTask,
+    NativeIK,
+    PositionTask,
+    PostureTask,
+    Task,
+    VelocityLimit,
+    load_robot,
+)
 
 DOWN = np.array([0.0, 0.0, -1.0])
 

@@ -12,8 +12,7 @@ two PCs' clocks are not the same clock). Ctrl-C stops cleanly.
 import os
 import sys
 
-from sim.scenario import load_scenario
-from wbc.runtime.remote import run_master
+from wbc import load_scenario, run_master
 
 if len(sys.argv) < 2:
     sys.exit(__doc__)

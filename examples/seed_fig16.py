@@ -24,10 +24,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from robots.a2085 import joint_limits
-from robots.limits import JointLimits
-from robots.planar import PlanarArm, study_arm
-from wbc.control.smoothing import ReferenceSmoother
+from wbc import JointLimits, PlanarArm, ReferenceSmoother, joint_limits, study_arm
 
 DT = 1e-3  # s, the control and integration period
 K_P, K_I, K_D = 8.0, 8.0, 3.0  # the study's gains (N·m/rad, N·m/(rad·s), N·m·s/rad)

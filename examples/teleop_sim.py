@@ -8,14 +8,19 @@ to build your own loop. Run: ``python examples/teleop_sim.py``.
 
 import numpy as np
 
-from robots.model import load_robot
-from sim.scenario import load_scenario
-from sim.touch_sim import SimulatedTouch
-from sim.world import MujocoWorld, Table
-from wbc.control.controller import TeleopController
-from wbc.link.udp import UdpLink
-from wbc.runtime.master_station import MasterStation
-from wbc.runtime.session import SlaveStation, controller_settings, table_obstacle
+from wbc import (
+    MasterStation,
+    MujocoWorld,
+    SimulatedTouch,
+    SlaveStation,
+    Table,
+    TeleopController,
+    UdpLink,
+    controller_settings,
+    load_robot,
+    load_scenario,
+    table_obstacle,
+)
 
 scenario = load_scenario(None)  # the packaged default: reach, trace, press, re-clutch
 robot = load_robot("a2085")

@@ -20,14 +20,17 @@ import time
 
 import numpy as np
 
-from retarget.passivity import PassivityController
-from robots.devices.hebi import GAINS_FILE, HebiBackend
-from robots.devices.openhaptics import TouchDevice
-from robots.model import load_robot
-from sim.scenario import load_scenario
-from wbc.control.controller import TeleopController
-from wbc.runtime.pacing import RateKeeper
-from wbc.runtime.session import controller_settings
+from wbc import (
+    GAINS_FILE,
+    HebiBackend,
+    PassivityController,
+    RateKeeper,
+    TeleopController,
+    TouchDevice,
+    controller_settings,
+    load_robot,
+    load_scenario,
+)
 
 settings = controller_settings(load_scenario(None))
 robot = load_robot("a2085")

@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from robots import a2085
+from robots.errors import ConfigurationError
 from robots.obstacles import Obstacle
 from sim.touch_sim import Waypoint
 
@@ -63,8 +64,12 @@ MAX_WATCHDOG_S = 0.05
 MIN_DT_S, MAX_DT_S = 1e-4, 0.05
 
 
-class ScenarioError(ValueError):
+class ScenarioError(ConfigurationError):
     """A scenario file or dict that does not follow the schema; the message names the field."""
+
+
+class ScenarioFileNotFoundError(ScenarioError, FileNotFoundError):
+    """The scenario file named does not exist."""
 
 
 Vector3 = tuple[float, float, float]
@@ -184,15 +189,16 @@ class Scenario:
 
 
 def load_scenario(path: str | Path | None = None) -> Scenario:
-    """Parse a scenario JSON file (None → the packaged default). FileNotFoundError if the file is
-    missing; ScenarioError if it is not JSON or breaks the schema (the message names the file)."""
+    """Parse a scenario JSON file (None → the packaged default). ScenarioFileNotFoundError (a
+    FileNotFoundError too) if the file is missing; ScenarioError if it is not JSON or breaks the schema
+    (the message names the file)."""
     if path is None:
         text = resources.files("sim").joinpath("scenarios", DEFAULT_SCENARIO).read_text(encoding="utf-8")
         source = f"packaged scenario {DEFAULT_SCENARIO}"
     else:
         path = Path(path)
         if not path.is_file():
-            raise FileNotFoundError(f"scenario file {path} does not exist")
+            raise ScenarioFileNotFoundError(f"scenario file {path} does not exist")
         text = path.read_text(encoding="utf-8")
         source = str(path)
     try:

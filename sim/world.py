@@ -45,6 +45,7 @@ import mujoco
 import numpy as np
 
 from robots import a2085, mat3
+from robots.errors import ConfigurationError
 from robots.interfaces import ArmCommand, ArmState
 from robots.mujoco_model import (
     ENV_CONAFFINITY,
@@ -85,7 +86,7 @@ def max_static_wrench(effort: np.ndarray, lever: float = a2085.LINK_EXTENSION) -
 MAX_START_PENETRATION = 1e-3
 
 
-class StartInsideObstacleError(ValueError):
+class StartInsideObstacleError(ConfigurationError):
     """The arm's start configuration lies inside an obstacle (the message names it and the depth)."""
 
 

@@ -281,8 +281,8 @@ def test_a_dataset_of_another_rate_or_a_bad_request_is_a_clear_error(tmp_path):
         DatasetRequest(root, " ")
     done = subprocess.run([*TELEOP, "sim", "--fast", "--dataset", str(root)], env=ENV, capture_output=True,
                           text=True, timeout=120)  # fmt: skip
-    assert done.returncode == 1 and done.stderr.strip().splitlines() == [
-        "teleop: --dataset needs --task TEXT (what the operator does in the episodes)"
+    assert done.returncode == 2 and done.stderr.strip().splitlines() == [
+        "teleop: error: --dataset needs --task TEXT (what the operator does in the episodes)"
     ]
     empty = tmp_path / "empty"
     with pytest.raises(DatasetError, match="not a dataset"):

@@ -1,14 +1,18 @@
 """The loop's pacer on a scripted clock: periods start on schedule, overruns are counted as deadline
-misses and restart the schedule instead of bursting to catch up; the machine-floor loop on the
-real clock."""
+misses and restart the schedule instead of bursting to catch up; the one loop driver's schedules;
+the machine-floor loop on the real clock."""
 
 from __future__ import annotations
+
+import time
 
 import pytest
 
 from wbc.bench.machine_floor import calibrate_float_work, float_work, run_floor
+from wbc.runtime.loop import LoopResult, Schedule, run_loop
 from wbc.runtime.pacing import RateKeeper
 from wbc.runtime.steal import steal_seconds
+from wbc.runtime.stop import StopRequest
 
 
 class ScriptedClock:
@@ -99,3 +103,37 @@ def test_steal_time_is_read_from_the_kernel() -> None:
     if first is None:
         pytest.skip("this kernel does not report steal time")
     assert first >= 0.0 and steal_seconds() >= first
+
+
+def test_the_loop_driver_keeps_each_schedule():
+    """FREE steps back to back at start + k·period; RESTART and CATCH_UP keep real time; every schedule
+    stops on the step's word (that cycle uncounted), on the cycle count and on a stop request."""
+    seen = []
+    result = run_loop(lambda k, now: seen.append(now) or k == 9, 1e-3, Schedule.FREE, start=2.0)
+    assert result == LoopResult(9, 0) and seen == [2.0 + k * 1e-3 for k in range(10)]
+    for schedule in (Schedule.RESTART, Schedule.CATCH_UP):
+        times: list[float] = []
+        result = run_loop(lambda k, now, times=times: times.append(now), 2e-3, schedule, cycles=50)
+        assert result.cycles == 50
+        span = times[-1] - times[0]
+        # On the schedule, give or take the machine (cycle 0 may itself begin a little late).
+        assert 49 * 2e-3 - 2e-3 <= span < 49 * 2e-3 + 0.05
+    stop = StopRequest()
+    stop.requested = True
+    assert run_loop(lambda k, now: None, 1e-3, Schedule.RESTART, stop=stop).cycles == 0
+
+
+def test_catch_up_runs_a_late_cycle_at_once_and_keeps_the_schedule():
+    """A cycle that starts 5 periods late is followed by the missed ones back to back, so cycle k still
+    begins at start + k·period from then on (the hand keeps wall-clock time)."""
+    times = []
+
+    def step(k: int, now: float) -> None:
+        times.append(now)
+        if k == 3:
+            time.sleep(0.012)
+
+    start = time.monotonic() + 0.01
+    result = run_loop(step, 2e-3, Schedule.CATCH_UP, cycles=20, start=start)
+    assert result.misses >= 4
+    assert times[-1] == pytest.approx(start + 19 * 2e-3, abs=0.01)

@@ -47,7 +47,7 @@ def test_the_bounds_themselves_are_accepted():
 
 
 def test_the_command_line_names_the_field_in_one_line(tmp_path):
-    """`teleop sim` with a billion-second scenario: one line naming the file and the field, exit 1,
+    """`teleop sim` with a billion-second scenario: one line naming the file and the field, exit 2,
     nothing allocated (the old failure was numpy's "Unable to allocate 669 TiB")."""
     path = tmp_path / "long.json"
     path.write_text(json.dumps({"duration": 1e9}))
@@ -58,8 +58,8 @@ def test_the_command_line_names_the_field_in_one_line(tmp_path):
         text=True,
         timeout=120,
     )
-    assert done.returncode == 1
+    assert done.returncode == 2
     assert done.stderr.strip().splitlines() == [
-        f"teleop: {path}: duration must be ≤ 86400 s (24 h), got 1e+09"
+        f"teleop: error: {path}: duration must be ≤ 86400 s (24 h), got 1e+09"
     ]
     assert not (tmp_path / "metrics.json").exists()

@@ -9,6 +9,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from robots.errors import ConfigurationError, TeleopError
+
 if TYPE_CHECKING:
     from wbc.runtime.live import LiveOptions
 
@@ -97,12 +99,9 @@ def _link(args: argparse.Namespace, master: bool):
 
 
 def _scenario(args: argparse.Namespace):
-    from sim.scenario import ScenarioError, load_scenario
+    from sim.scenario import load_scenario
 
-    try:
-        return load_scenario(args.scenario)
-    except (ScenarioError, FileNotFoundError) as error:
-        raise SystemExit(f"teleop: {error}") from None
+    return load_scenario(args.scenario)
 
 
 def _print_metrics(metrics: dict, paths: dict[str, Path]) -> None:
@@ -272,7 +271,7 @@ def _replay(args: argparse.Namespace) -> int:
 
     signals, metrics = read_log(args.log)
     if "q" not in signals:
-        raise SystemExit(f"teleop: {args.log} is a master's log (no arm signals): nothing to re-plot")
+        raise ConfigurationError(f"{args.log} is a master's log (no arm signals): nothing to re-plot")
     out = args.out if args.out is not None else args.log.parent / "replay"
     out.mkdir(parents=True, exist_ok=True)
     import numpy as np
@@ -325,7 +324,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="teleop",
         description="Whole-arm 6-DOF teleoperation: Geomagic Touch (or its simulated twin) -> QP IK -> "
-        "ruckig -> torque layer -> HEBI A-2085-06 (or its MuJoCo twin), with force reflection.",
+        "torque layer -> HEBI A-2085-06 (or its MuJoCo twin), with force reflection.",
+    )
+    parser.add_argument(
+        "--debug", action="store_true", help="let errors out with their traceback instead of one line"
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -427,19 +429,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from wbc.link.keys import LinkConfigError
-    from wbc.runtime.errors import SessionError
-
+    """Run one ``teleop`` command. An error raised on purpose (:class:`robots.errors.TeleopError`) is one
+    line ``teleop: error: …`` and exit status 2 for bad input (a ConfigurationError), 1 for a failure
+    at run time; ``--debug`` lets it out with its traceback instead."""
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except LinkConfigError as error:  # a refusal: one line, status 2 (as argparse's own errors)
+    except TeleopError as error:
+        if args.debug:
+            raise
         print(f"teleop: error: {error}", file=sys.stderr)
-        return 2
-    except SessionError as error:
-        print(f"teleop: error: {error}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(error, ConfigurationError) else 1
     except KeyboardInterrupt:  # SIGINT before a run's loop took it over (set-up) or during a second one
+        if args.debug:
+            raise
         print("teleop: interrupted", file=sys.stderr)
         return 130
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from robots.errors import ConfigurationError
+
 #: The signals a log must carry to become dataset frames.
 DATASET_SIGNALS = (
     "t",
@@ -47,23 +49,11 @@ def dataset_request(args: argparse.Namespace):
     ``--dataset``); a bad option exits in one line."""
     if getattr(args, "dataset", None) is None:
         return None
-    from wbc.record.dataset import DatasetError, DatasetRequest
+    from wbc.record.dataset import DatasetRequest
 
     if args.task is None:
-        raise SystemExit("teleop: --dataset needs --task TEXT (what the operator does in the episodes)")
-    try:
-        return DatasetRequest(args.dataset, args.task, args.episodes, args.success, args.fps)
-    except DatasetError as error:
-        raise SystemExit(f"teleop: {error}") from None
-
-
-def _scenario(path: Path | None):
-    from sim.scenario import ScenarioError, load_scenario
-
-    try:
-        return load_scenario(path)
-    except (ScenarioError, FileNotFoundError) as error:
-        raise SystemExit(f"teleop: {error}") from None
+        raise ConfigurationError("--dataset needs --task TEXT (what the operator does in the episodes)")
+    return DatasetRequest(args.dataset, args.task, args.episodes, args.success, args.fps)
 
 
 def _print_dataset(root: Path) -> None:
@@ -75,27 +65,27 @@ def _print_dataset(root: Path) -> None:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from sim.scenario import Scenario, ScenarioError
+    from sim.scenario import Scenario, ScenarioError, load_scenario
     from wbc.record.log import read_log
     from wbc.runtime.session import append_to_dataset
 
     request = dataset_request(args)
     if request is None:
-        raise SystemExit("teleop: export needs --dataset DIR (and --task TEXT)")
+        raise ConfigurationError("export needs --dataset DIR (and --task TEXT)")
     try:
         signals, metrics = read_log(args.log)
     except (OSError, ValueError) as error:
-        raise SystemExit(f"teleop: {args.log}: not a readable log ({error})") from None
+        raise ConfigurationError(f"{args.log}: not a readable log ({error})") from None
     if args.scenario is not None or "scenario" not in metrics:
-        scenario = _scenario(args.scenario)  # the scene to render: the log's own unless one is given
+        scenario = load_scenario(args.scenario)  # the scene to render: the log's own unless one is given
     else:
         try:
             scenario = Scenario.from_dict(metrics["scenario"])
         except ScenarioError as error:
-            raise SystemExit(f"teleop: {args.log}: its scenario is invalid: {error}") from None
+            raise ScenarioError(f"{args.log}: its scenario is invalid: {error}") from None
     missing = sorted(set(DATASET_SIGNALS) - set(signals))
     if missing:
-        raise SystemExit(f"teleop: {args.log}: the log lacks the signals {', '.join(missing)}")
+        raise ConfigurationError(f"{args.log}: the log lacks the signals {', '.join(missing)}")
     root = append_to_dataset(request, signals, scenario.obstacles)
     print(f"exported {len(signals['t'])} cycles of {args.log} into the dataset {root}")
     _print_dataset(root)
@@ -103,12 +93,9 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _dataset(args: argparse.Namespace) -> int:
-    from wbc.record.dataset import DatasetError, discard_last_episode
+    from wbc.record.dataset import discard_last_episode
 
-    try:
-        episode = discard_last_episode(args.dir)
-    except DatasetError as error:
-        raise SystemExit(f"teleop: {error}") from None
+    episode = discard_last_episode(args.dir)
     print(f"discarded episode {episode} of {args.dir}")
     _print_dataset(args.dir)
     return 0

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from robots.a2085 import FAMILY, JOINT_NAMES
+from robots.errors import ConfigurationError, DeviceUnavailableError
 from robots.interfaces import ArmCommand, ArmState
 
 #: The kit's gains file (control strategy 4, values of HEBI's ``gains/A-2085-06.xml``).
@@ -50,15 +51,15 @@ DEFAULT_COMMAND_LIFETIME_MS = 100
 DEFAULT_FEEDBACK_TIMEOUT_S = 0.25
 
 
-class HebiUnavailableError(RuntimeError):
+class HebiUnavailableError(DeviceUnavailableError):
     """No HEBI group with the requested family and names could be found on the network."""
 
 
-class HebiGainsError(ValueError):
+class HebiGainsError(ConfigurationError):
     """A gains file was rejected by libhebi, held no gains, or was not acknowledged by the modules."""
 
 
-class HebiFeedbackLostError(RuntimeError):
+class HebiFeedbackLostError(DeviceUnavailableError):
     """No feedback has arrived from the modules for longer than the feedback timeout."""
 
 

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from robots.errors import DeviceUnavailableError
 from robots.interfaces import MasterSample
 from robots.touch import TouchModel
 
@@ -126,7 +127,7 @@ _SIGNATURES: dict[str, tuple[Any, list[Any]]] = {
 }
 
 
-class TouchUnavailableError(RuntimeError):
+class TouchUnavailableError(DeviceUnavailableError):
     """The Touch cannot be used: the HD library is missing or the device failed to start."""
 
 

@@ -101,15 +101,21 @@ def _sample(traces: dict[int, MemoryTrace], start: float) -> None:
             trace.rss.append(value)
 
 
-def _stop(process: subprocess.Popen) -> int:
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
-    try:
-        return process.wait(timeout=EXIT_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        process.wait()
-        return -9
+def _stop(*processes: subprocess.Popen) -> list[int]:
+    """SIGINT to all at once (each half stops within a cycle, so neither sees the other fall silent:
+    the slave's watchdog would trip, the master would report a lost slave), then their exit codes."""
+    for process in processes:
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+    codes = []
+    for process in processes:
+        try:
+            codes.append(process.wait(timeout=EXIT_TIMEOUT_S))
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+            codes.append(-9)
+    return codes
 
 
 def run_pair(seconds: float, interval: float, work: Path) -> dict:
@@ -157,8 +163,7 @@ def run_pair(seconds: float, interval: float, work: Path) -> dict:
                         f"(exit {process.returncode}):\n{output[0] or ''}\n{output[1] or ''}"
                     )
             time.sleep(interval)
-        slave_code = _stop(slave)
-        master_code = _stop(master)
+        slave_code, master_code = _stop(slave, master)
         master_out, master_err = master.communicate()
     finally:
         for process in (slave, master):

@@ -14,12 +14,13 @@ import os
 import socket
 from pathlib import Path
 
+from robots.errors import ConfigurationError
 from wbc.link.packets import MIN_KEY_SIZE
 
 KEY_ENV = "WBC_TELEOP_KEY"
 
 
-class LinkConfigError(ValueError):
+class LinkConfigError(ConfigurationError):
     """A link set-up the program refuses; the message is one line for the user."""
 
 

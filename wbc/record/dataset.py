@@ -48,6 +48,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from robots import a2085
+from robots.errors import ConfigurationError
 
 CODEBASE_VERSION = "v3.0"
 DEFAULT_FPS = 30
@@ -94,7 +95,7 @@ INDEX_FEATURES = {
 }
 
 
-class DatasetError(ValueError):
+class DatasetError(ConfigurationError):
     """A dataset folder that cannot take this recording (another fps or schema, a broken layout)."""
 
 

@@ -42,6 +42,8 @@ from urllib.parse import quote
 
 import numpy as np
 
+from robots.errors import DeviceUnavailableError
+
 #: The signals a live frame carries (name → values), bound by the runtime; see :class:`LiveStream`.
 LIVE_SIGNALS = {
     "q": 6,  # measured joint positions (rad)
@@ -66,7 +68,7 @@ FORCE_ARROW_M_PER_N = 0.01
 APPLICATION_ID = "wbc_teleop"
 
 
-class LiveViewError(RuntimeError):
+class LiveViewError(DeviceUnavailableError):
     """The live view could not start (rerun-sdk missing, a port refused, the child failed)."""
 
 

@@ -20,7 +20,6 @@ import socket
 import subprocess
 import sys
 import tempfile
-import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -37,7 +36,7 @@ from wbc.link.packets import SlaveFeedback
 from wbc.link.udp import UdpLink
 from wbc.record.recorder import Recorder, read_recording
 from wbc.runtime.force_control import ForceRequest
-from wbc.runtime.pacing import IDLE_BUDGET_S
+from wbc.runtime.loop import Schedule, run_loop
 
 #: Damping the master renders on its own (N·s/m), below the Touch's stable 4 N·s/m: it dissipates what
 #: a force arriving late would otherwise give back to the hand, so the passivity controller seldom has
@@ -275,26 +274,21 @@ def _serve(job: MasterJob, connection: Connection) -> None:
         recorder.allocate()
         connection.send(("ready", None))
         t0 = connection.recv()
-        late = 0
-        clock, dt = time.monotonic, job.dt
-        stopped = False
-        for k in range(job.cycles):
+        told = [False]
+
+        def step(k: int, now: float) -> bool:
             if connection.poll():
-                stopped = True
-                break
-            due[0] = t0 + k * dt
-            now = clock()
-            if now < due[0]:
-                if due[0] - now >= IDLE_BUDGET_S:  # write a block of the recording in the slack
-                    recorder.flush_block()
-                    now = clock()
-                if now < due[0]:
-                    time.sleep(due[0] - now)
-                now = clock()
-            elif now > due[0] + dt:
-                late += 1
+                told[0] = True
+                return True
+            due[0] = t0 + k * job.dt
             station.tick(now)
             recorder.record()
+            return False
+
+        result = run_loop(
+            step, job.dt, Schedule.CATCH_UP, cycles=job.cycles, start=t0, idle=recorder.flush_block
+        )
+        late, stopped = result.misses, told[0]
         touch.close()
         link.close()
         recorder.close()

@@ -29,7 +29,7 @@ import ruckig
 from robots.finite import all_finite
 from robots.interfaces import ArmCommand, Backend
 from wbc.control.controller import TeleopController
-from wbc.runtime.pacing import RateKeeper
+from wbc.runtime.loop import Schedule, run_loop
 
 #: Seconds the reference must stay at rest before the arm counts as parked.
 SETTLE_S = 0.25
@@ -64,14 +64,13 @@ def park(
     command = ArmCommand()
     torque, joint_reference = controller.torque, controller.joint_reference
     acceleration = controller.acceleration_limit.acceleration  # the torque's last word on it
-    pacer = RateKeeper(controller.dt, clock)
     start = clock()
     cycles = failures = 0
     rest_since: float | None = None
-    state = None
     problem = ""
-    while True:
-        now = clock()
+
+    def step(k: int, now: float) -> bool:
+        nonlocal cycles, failures, rest_since, problem
         try:
             state = backend.read()
         except Exception:  # noqa: BLE001 — the feedback is gone: brake on the reference alone
@@ -92,16 +91,18 @@ def park(
             backend.write(command)
         except Exception as error:  # noqa: BLE001 — nothing more can be commanded
             problem = f" (stopped early: the arm refused a command: {error})"
-            break
+            return True
         cycles += 1
         at_rest = reference.result == ruckig.Result.Finished or not any(map(math.fabs, reference.dq))
         rest_since = (rest_since if rest_since is not None else now) if at_rest else None
         if rest_since is not None and now - rest_since >= settle_s:
-            break
+            return True
         if now - start >= timeout_s:
             problem = f" (not at rest after {timeout_s:.1f} s)"
-            break
-        pacer.wait()
+            return True
+        return False
+
+    run_loop(step, controller.dt, Schedule.RESTART, start=start, clock=clock)
     seconds = clock() - start
     report = ParkReport(cycles, seconds, rest_since is not None, failures)
     where = "at rest under gravity compensation" if report.at_rest else "braked under gravity compensation"

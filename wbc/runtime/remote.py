@@ -44,9 +44,9 @@ from wbc.record.recorder import Recorder, layout_path
 from wbc.runtime.errors import SessionError
 from wbc.runtime.histogram import LogHistogram
 from wbc.runtime.live import LiveOptions, open_live
+from wbc.runtime.loop import Schedule, run_loop
 from wbc.runtime.master_station import MasterStation
 from wbc.runtime.operator_keys import HELP, apply_key, terminal_keys
-from wbc.runtime.pacing import RateKeeper
 from wbc.runtime.park import park
 from wbc.runtime.session import (
     RECORDING,
@@ -56,7 +56,7 @@ from wbc.runtime.session import (
     controller_settings,
     table_obstacle,
 )
-from wbc.runtime.stop import StopRequest, stop_on_signals
+from wbc.runtime.stop import stop_on_signals
 
 if TYPE_CHECKING:
     from wbc.record.dataset import DatasetRequest
@@ -65,26 +65,6 @@ if TYPE_CHECKING:
 FEEDBACK_TIMEOUT_S = 5.0
 #: The master reads the operator's keys every this many cycles.
 KEY_EVERY = 20
-
-
-def _run_paced(
-    tick: Callable[[float], bool | None],
-    dt: float,
-    duration: float | None,
-    stop: StopRequest,
-    after_work: Callable[[float], object] | None = None,
-    idle: Callable[[], object] | None = None,
-) -> int:
-    """Call ``tick(now)`` every ``dt`` until ``duration`` has elapsed, a stop is requested or ``tick``
-    returns True; returns the number of deadline misses (``after_work`` and ``idle`` as in
-    :class:`RateKeeper`)."""
-    pacer = RateKeeper(dt, after_work=after_work, idle=idle)
-    end = math.inf if duration is None else time.monotonic() + duration
-    while not stop.requested and (now := time.monotonic()) < end:
-        if tick(now):
-            break
-        pacer.wait()
-    return pacer.misses
 
 
 def _say(line: str) -> None:
@@ -168,7 +148,14 @@ def run_master(
             return False
 
         try:
-            misses = _run_paced(tick, settings.dt, duration, stop, idle=idle)
+            misses = run_loop(
+                lambda k, now: tick(now),
+                settings.dt,
+                Schedule.RESTART,
+                duration=duration,
+                stop=stop,
+                idle=idle,
+            ).misses
         finally:
             touch.close()
             end.close()
@@ -344,7 +331,15 @@ def run_slave(
     misses = 0
     with stop_on_signals() as stop:
         try:
-            misses = _run_paced(tick, settings.dt, duration, stop, after_work, recorder.flush_block)
+            misses = run_loop(
+                lambda k, now: tick(now),
+                settings.dt,
+                Schedule.RESTART,
+                duration=duration,
+                stop=stop,
+                after_work=after_work,
+                idle=recorder.flush_block,
+            ).misses
         except Exception as error:  # noqa: BLE001 — parked, then reported as one line
             fault = error
         finally:

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 import ruckig
 
+from robots.errors import ConfigurationError
 from robots.interfaces import ArmCommand, ArmState, Backend
 from robots.limits import JointLimits
 from robots.model import RobotModel
@@ -52,7 +53,7 @@ LIMIT_TOLERANCE = 1.05
 EASE_IN, PLAYBACK, BRAKE, HOLD = 0, 1, 2, 3
 
 
-class RecordingError(ValueError):
+class RecordingError(ConfigurationError):
     """The log cannot be replayed (missing, malformed, or it would drive the arm beyond its limits)."""
 
 

@@ -46,8 +46,8 @@ from wbc.record.plots import plot_run
 from wbc.record.recorder import Recorder, layout_path
 from wbc.runtime.force_control import apply_force_control
 from wbc.runtime.live import LiveOptions, open_live
+from wbc.runtime.loop import Schedule, run_loop
 from wbc.runtime.master_station import MasterJob, MasterProcess, MasterRecord, MasterStation
-from wbc.runtime.pacing import RateKeeper
 from wbc.runtime.steal import steal_seconds, steal_since
 from wbc.runtime.stop import StopRequest
 
@@ -276,17 +276,34 @@ def run_sim(
         recorder.complete()
 
     bar = _progress(n_cycles, progress)
-    pacer = None
     stream = None
     steal_before = None  # paced runs: the hypervisor's steal time when the loop starts
     start = clock()
     record: MasterRecord | None = None
     stop = StopRequest().install()
+
+    def step(k: int, now: float) -> None:
+        sim_time[0] = k * dt
+        if master is not None:
+            master.tick(now)
+        else:
+            cycle_start[0] = now - start
+        slave.tick(now)
+        world.contact_wrench()
+        recorder.record()
+        if stream is not None:
+            stream.tick(sim_time[0])
+        if k % 100 == 99:
+            if bar is not None:
+                bar.update(100)
+            if master_process is not None:
+                master_process.check()
+
     try:
         if live is not None:  # started before the master process: its start-up is then nobody's deadline
 
             def last_work_us() -> float:  # the previous loop iteration's work (paced runs)
-                return float(loop_us[0]) if pacer is not None else math.nan
+                return float(loop_us[0]) if not fast else math.nan
 
             stream = open_live(live, slave, world.model, world.contact_wrench()[:3], last_work_us, n_cycles)
         if job is not None:
@@ -297,35 +314,19 @@ def run_sim(
                 pass
             slave.start()
             steal_before = steal_seconds()
-            while clock() < start:
-                pass
-            pacer = RateKeeper(dt, after_work=after_work, idle=recorder.flush_block)
+            loop = run_loop(
+                step,
+                dt,
+                Schedule.RESTART,
+                cycles=n_cycles,
+                stop=stop,
+                start=start,
+                after_work=after_work,
+                idle=recorder.flush_block,
+            )
         else:
             slave.start()
-        for k in range(n_cycles):
-            if stop.requested:
-                break
-            sim_time[0] = k * dt
-            if master is not None:
-                master.tick(sim_time[0])
-                slave.tick(sim_time[0])
-            else:
-                now = clock()
-                cycle_start[0] = now - start
-                slave.tick(now)
-            world.contact_wrench()
-            recorder.record()
-            if stream is not None:
-                stream.tick(sim_time[0])
-            if k % 100 == 99:
-                if bar is not None:
-                    bar.update(100)
-                if master_process is not None:
-                    master_process.check()
-            if pacer is not None:
-                pacer.wait()
-            else:
-                recorder.flush_block()
+            loop = run_loop(step, dt, Schedule.FREE, cycles=n_cycles, stop=stop, idle=recorder.flush_block)
         wall = clock() - start  # the loop's, before the master's hand-over and the clearances
         steal = steal_since(steal_before)
         if master_process is not None:
@@ -364,7 +365,7 @@ def run_sim(
     else:
         activations, master_late = master.passivity.counters.activations, 0
     metrics.update(
-        deadline_misses=pacer.misses if pacer is not None else 0,
+        deadline_misses=loop.misses,
         **(loop_statistics(signals["loop_us"][:, 0], dt) if "loop_us" in signals else {}),
         **link_statistics(signals["link_us"][:, 0]),
         master_late_cycles=master_late,
