@@ -37,7 +37,7 @@ slave_end = UdpLink.slave_end()
 master_end = UdpLink.master_end(slave_end.address)
 
 touch = SimulatedTouch(scenario.master.waypoints)
-master = MasterStation(touch, master_end, settings.dt, passivity=settings.passivity, advance=touch.step)
+master = MasterStation(touch, master_end, settings.dt, passivity=settings.force.passivity, advance=touch.step)
 slave = SlaveStation(controller, world, slave_end, advance=world.step)
 
 peak_force = 0.0

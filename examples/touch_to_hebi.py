@@ -39,7 +39,7 @@ touch = TouchDevice()  # a clear error names libHD.so or the HD error if the Tou
 # HEBI closes its own position/velocity loops: the controller sends q, q̇ and the feed-forward effort.
 controller = TeleopController(robot, settings, position_command=True)
 controller.reset(arm.read())
-passivity = PassivityController(settings.dt, enabled=settings.passivity)
+passivity = PassivityController(settings.dt, enabled=settings.force.passivity)
 pacer = RateKeeper(settings.dt)
 try:
     while True:

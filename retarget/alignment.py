@@ -28,14 +28,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from robots.mat3 import Mat3
-from robots.rotations import rotation_defect
+from robots.rotations import ROTATION_TOLERANCE, rotation_defect
 
 #: Touch base frame → robot base frame for an operator standing behind the robot (see module doc).
 OPERATOR_BEHIND_ROBOT = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 #: Slave displacement per master displacement (see module doc for the workspace argument).
 DEFAULT_POSITION_SCALE = 2.5
-#: Tolerance on ‖RᵀR − I‖ (max entry) and |det R − 1| for a matrix to count as a rotation.
-ROTATION_TOLERANCE = 1e-6
 
 
 class OrientationMode(enum.Enum):

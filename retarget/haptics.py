@@ -10,10 +10,12 @@ Per cycle, with f_r the force the environment exerts on the tool (robot base fra
     f   ← f · min(1, √(h + (F_c² − h)/a) / |f|)         exact thermal budget (see below)
     h   ← h + a · (|f|² − h),  a = 1 − exp(−Δt/τ)
 
-Scale. k defaults to 1/s (s the position scale): the slave moves s times the master, so the
-operator feels the environment's own stiffness (k·s = 1, as SAI2 does); k = s would instead keep
-power equal on both sides and make walls feel s² stiffer. Torques in the wrench are dropped: the
-Touch renders force only.
+Scale. k defaults to :data:`DEFAULT_FORCE_SCALE` = 0.1. Two bounds set it. The operator feels the
+slave's stiffness K as k·s·K (s the position scale): with the press's K = 800 N/m and s = 2.5 that is
+200 N/m, below the ≈ 400 N/m a Touch renders stably, and an 8 N press comes back as 0.8 N, inside the
+0.88 N continuous rating. And the loop gain below, K·k·s / k_h = 0.67, stays under one. k = 1/s
+(the environment's own stiffness, SAI2's choice) would give 2.7 there and 2 N for the same press.
+Torques in the wrench are dropped: the Touch renders force only.
 
 Thermal model. Motor heating goes with current², i.e. with |f|²; h is its exponentially weighted
 mean (time constant τ, a few seconds, shorter than the motors' real one so the model errs on the
@@ -59,6 +61,8 @@ from robots import mat3
 from robots.interfaces import BUTTON_AUX
 from robots.touch import MAX_CONTINUOUS_FORCE, MAX_FORCE, TouchModel
 
+#: Master N per slave N (module docstring, "Scale").
+DEFAULT_FORCE_SCALE = 0.1
 #: Time constant (s) of the |f|² running mean that stands in for the motors' temperature.
 THERMAL_TIME_CONSTANT = 5.0
 #: Fraction of F_c² at which the force limit starts easing from peak toward continuous.
@@ -86,7 +90,7 @@ class ForceCounters:
 class ForceRenderer:
     """The force the Touch renders, from the slave's contact wrench (see module doc).
 
-    ``alignment`` gives R_rm (and s for the default ``force_scale`` = 1/s); ``peak_force`` and
+    ``alignment`` gives R_rm; ``peak_force`` and
     ``continuous_force`` default to the Touch's 3.3 N and 0.88 N; ``touch`` is the kinematic model
     whose position Jacobian :meth:`joint_torques` uses.
     """
@@ -94,7 +98,7 @@ class ForceRenderer:
     def __init__(
         self,
         alignment: FrameAlignment | None = None,
-        force_scale: float | None = None,
+        force_scale: float = DEFAULT_FORCE_SCALE,
         peak_force: float = MAX_FORCE,
         continuous_force: float = MAX_CONTINUOUS_FORCE,
         thermal_time_constant: float = THERMAL_TIME_CONSTANT,
@@ -106,9 +110,8 @@ class ForceRenderer:
         tangential_scale: float = TANGENTIAL_SCALE,
     ) -> None:
         self.alignment = alignment if alignment is not None else FrameAlignment()
-        scale = 1.0 / self.alignment.position_scale if force_scale is None else force_scale
         for name, value in (
-            ("force_scale", scale),
+            ("force_scale", force_scale),
             ("peak_force", peak_force),
             ("continuous_force", continuous_force),
             ("thermal_time_constant", thermal_time_constant),
@@ -124,7 +127,7 @@ class ForceRenderer:
                 f"ForceRenderer.continuous_force ({continuous_force}) must not exceed "
                 f"peak_force ({peak_force})"
             )
-        self.force_scale = float(scale)
+        self.force_scale = float(force_scale)
         self._scale_goal = self.force_scale
         self._scale_rate = 0.0  # |Δk| per second while ramping to _scale_goal
         self.peak_force = float(peak_force)

@@ -7,6 +7,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+#: The defect below which a configured rotation (a scenario's, a setting's) counts as proper.
+ROTATION_TOLERANCE = 1e-6
+
 
 def rotation_defect(rotation: np.ndarray | Sequence[float]) -> float:
     """max(max |RᵀR − I|, |det R − 1|): zero for a proper rotation, small for a near one, inf if any

@@ -12,13 +12,18 @@ Every block is optional; a missing block or key takes the documented default::
      "obstacles": [{"name": "wall", "type": "box", "pos": [0.5, 0.0, 0.3],
                     "size": [0.01, 0.4, 0.3], "contact": true}],
      "network": {"delay_ms": 0, "jitter_ms": 0, "loss": 0.0},
-     "controller": {}}                                       # free overrides, checked by the controller
+     "controller": {"force": {"bandwidth_hz": 15.0}}}        # the controller's settings tree
 
 Waypoints are the stylus tip in the Touch base frame (x right, y up, z toward the user): ``t`` (s,
 non-decreasing), ``pos_mm`` (mm), ``rpy_deg`` (roll, pitch, yaw about the base axes, deg; R =
 Rz·Ry·Rx) and ``buttons`` (bit mask, bit 0 = clutch); see :mod:`sim.touch_sim`. The default
 rotation maps Touch −z (away from the user) to robot +x, Touch −x to robot +y and Touch y (up) to
-robot z. Obstacles are :class:`robots.obstacles.Obstacle` primitives in the robot base frame (m):
+robot z. The ``retarget`` keys are shorthands for the controller settings ``retarget.position_scale``,
+``force.scale`` and ``retarget.rotation``; a key left out takes the controller's default
+(:class:`wbc.control.settings.ControllerSettings`), and a quantity given both here and in
+``controller`` is an error. The ``controller`` block is that settings tree (nested blocks, or the
+flat keys of older scenarios); :func:`wbc.runtime.session.controller_settings` checks it, the CLI
+right after loading. Obstacles are :class:`robots.obstacles.Obstacle` primitives in the robot base frame (m):
 ``type`` box (``size`` = full extents x, y, z), sphere (radius), cylinder or capsule (radius,
 length along the obstacle's z); optional ``rotation`` (3×3); ``contact`` true means the tool may
 touch it, false (the default) that every link keeps out.
@@ -29,9 +34,8 @@ typo cannot silently fall back to a default.
 
 Sizes are bounded, so that a typo cannot ask for a run no machine completes or an arm that is not
 watched: ``duration`` ≤ :data:`MAX_DURATION_S` (24 h), at most :data:`MAX_WAYPOINTS` waypoints,
-``network.delay_ms`` and ``network.jitter_ms`` ≤ :data:`MAX_NETWORK_MS` (1 s), the controller's
-``watchdog_s`` ≤ :data:`MAX_WATCHDOG_S` (50 ms: the longest the arm may follow a stale sample) and
-its ``dt`` within [:data:`MIN_DT_S`, :data:`MAX_DT_S`].
+``network.delay_ms`` and ``network.jitter_ms`` ≤ :data:`MAX_NETWORK_MS` (1 s); the controller's
+settings carry their own bounds (its watchdog ≤ 50 ms, its period within [0.1, 50] ms).
 """
 
 from __future__ import annotations
@@ -48,20 +52,17 @@ import numpy as np
 from robots import a2085
 from robots.errors import ConfigurationError
 from robots.obstacles import Obstacle
+from robots.rotations import ROTATION_TOLERANCE, rotation_defect
 from sim.touch_sim import Waypoint
 
 #: The packaged default scenario.
 DEFAULT_SCENARIO = "default.json"
 DEFAULT_DURATION = 8.0
-#: Robot base ← Touch base: Touch −z → robot +x, Touch −x → robot +y, Touch y → robot z.
-DEFAULT_ROTATION = ((0.0, 0.0, -1.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
 _SHAPE_SIZES = {"box": 3, "sphere": 1, "cylinder": 2, "capsule": 2}
 _MAX_BUTTONS = 0xFFFF
 MAX_DURATION_S = 24 * 3600.0
 MAX_WAYPOINTS = 100_000
 MAX_NETWORK_MS = 1000.0
-MAX_WATCHDOG_S = 0.05
-MIN_DT_S, MAX_DT_S = 1e-4, 0.05
 
 
 class ScenarioError(ConfigurationError):
@@ -92,15 +93,19 @@ class MasterSpec:
 
 @dataclass(frozen=True)
 class RetargetSpec:
-    """Master → slave mapping: displacement scale, force scale and the robot ← Touch rotation."""
+    """Master → slave mapping: displacement scale, force scale and the robot ← Touch rotation, each
+    None when the scenario leaves it to the controller's default."""
 
-    position_scale: float = 2.5
-    force_scale: float = 0.1
-    rotation: Matrix3 = DEFAULT_ROTATION
+    position_scale: float | None = None
+    force_scale: float | None = None
+    rotation: Matrix3 | None = None
 
-    @property
-    def rotation_matrix(self) -> np.ndarray:
-        return np.array(self.rotation)
+    def given(self) -> dict[str, Any]:
+        """The keys the scenario sets, JSON-ready."""
+        values = {"position_scale": self.position_scale, "force_scale": self.force_scale}
+        if self.rotation is not None:
+            values["rotation"] = [list(row) for row in self.rotation]
+        return {key: value for key, value in values.items() if value is not None}
 
 
 @dataclass(frozen=True)
@@ -137,8 +142,7 @@ class Scenario:
         )
         controller = top.get("controller", {})
         if not isinstance(controller, dict):
-            raise ScenarioError(f"controller must be an object of overrides, got {type(controller).__name__}")
-        _controller_bounds(controller)
+            raise ScenarioError(f"controller must be an object of settings, got {type(controller).__name__}")
         duration = _number(top.get("duration", DEFAULT_DURATION), "duration", minimum=0.0, strict=True)
         if duration > MAX_DURATION_S:
             raise ScenarioError(f"duration must be ≤ {MAX_DURATION_S:.0f} s (24 h), got {duration:g}")
@@ -147,13 +151,14 @@ class Scenario:
             robot=_robot(top.get("robot", {})),
             master=_master(top.get("master", {})),
             retarget=_retarget(top.get("retarget", {})),
-            obstacles=_obstacles(top.get("obstacles", [])),
+            obstacles=parse_obstacles(top.get("obstacles", [])),
             network=_network(top.get("network", {})),
             controller=json.loads(json.dumps(controller)),  # a deep, JSON-clean copy
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """The scenario as a JSON-ready dict with every default written out."""
+        """The scenario as a JSON-ready dict: every default written out, except the retarget keys
+        left to the controller."""
         return {
             "duration": self.duration,
             "robot": {"q0": list(self.robot.q0)},
@@ -163,11 +168,7 @@ class Scenario:
                     for w in self.master.waypoints
                 ]
             },
-            "retarget": {
-                "position_scale": self.retarget.position_scale,
-                "force_scale": self.retarget.force_scale,
-                "rotation": [list(row) for row in self.retarget.rotation],
-            },
+            "retarget": self.retarget.given(),
             "obstacles": [
                 {
                     "name": o.name,
@@ -265,25 +266,17 @@ def _master(data: Any) -> MasterSpec:
 
 def _retarget(data: Any) -> RetargetSpec:
     block = _mapping(data, "retarget", ("position_scale", "force_scale", "rotation"))
-    default = RetargetSpec()
-    rotation = default.rotation
-    if "rotation" in block:
-        rotation = _rotation(block["rotation"], "retarget.rotation")
+    scale, force = block.get("position_scale"), block.get("force_scale")
     return RetargetSpec(
-        position_scale=_number(
-            block.get("position_scale", default.position_scale),
-            "retarget.position_scale",
-            minimum=0.0,
-            strict=True,
-        ),  # fmt: skip
-        force_scale=_number(
-            block.get("force_scale", default.force_scale), "retarget.force_scale", minimum=0.0
-        ),
-        rotation=rotation,
+        position_scale=None if scale is None else _number(scale, "retarget.position_scale", 0.0, strict=True),
+        force_scale=None if force is None else _number(force, "retarget.force_scale", 0.0, strict=True),
+        rotation=_rotation(block["rotation"], "retarget.rotation") if "rotation" in block else None,
     )
 
 
-def _obstacles(data: Any) -> tuple[Obstacle, ...]:
+def parse_obstacles(data: Any) -> tuple[Obstacle, ...]:
+    """An ``obstacles`` list (the format in the module docstring) as Obstacles; ScenarioError naming
+    the entry and field. Shared with the real arm's config file (wbc.runtime.arm_config)."""
     if not isinstance(data, list):
         raise ScenarioError(f"obstacles must be a list, got {type(data).__name__}")
     obstacles: list[Obstacle] = []
@@ -336,18 +329,6 @@ def _network(data: Any) -> NetworkSpec:
     return NetworkSpec(delay_ms=delays["delay_ms"], jitter_ms=delays["jitter_ms"], loss=loss)
 
 
-def _controller_bounds(overrides: dict[str, Any]) -> None:
-    """The size bounds on the controller's overrides (the controller checks the rest)."""
-    if "watchdog_s" in overrides:
-        watchdog = _number(overrides["watchdog_s"], "controller.watchdog_s", minimum=0.0, strict=True)
-        if watchdog > MAX_WATCHDOG_S:
-            raise ScenarioError(f"controller.watchdog_s must be ≤ {MAX_WATCHDOG_S} s (50 ms), got {watchdog}")
-    if "dt" in overrides:
-        dt = _number(overrides["dt"], "controller.dt", minimum=0.0, strict=True)
-        if not MIN_DT_S <= dt <= MAX_DT_S:
-            raise ScenarioError(f"controller.dt must be within [{MIN_DT_S}, {MAX_DT_S}] s, got {dt}")
-
-
 # --- field checks -------------------------------------------------------------------------------
 
 
@@ -382,8 +363,7 @@ def _rotation(value: Any, name: str) -> Matrix3:
     if not isinstance(value, list | tuple) or len(value) != 3:
         raise ScenarioError(f"{name} must be a 3×3 list of rows, got {value!r}")
     rows = tuple(_vector(row, f"{name}[{i}]", 3) for i, row in enumerate(value))
-    r = np.array(rows)
-    defect = max(float(np.max(np.abs(r.T @ r - np.eye(3)))), abs(float(np.linalg.det(r)) - 1.0))
-    if defect > 1e-6:
+    defect = rotation_defect(np.array(rows))
+    if defect > ROTATION_TOLERANCE:
         raise ScenarioError(f"{name} must be a proper rotation (orthonormal, det +1); defect {defect:.3g}")
     return rows  # type: ignore[return-value]

@@ -11,7 +11,7 @@ from robots import a2085
 from robots.interfaces import BUTTON_CLUTCH, ArmState, MasterSample
 from robots.model import load_robot
 from wbc.control.controller import Mode, TeleopController
-from wbc.control.settings import ControllerSettings
+from wbc.control.settings import ControllerSettings, IKSettings
 
 DT = 1e-3
 
@@ -34,7 +34,7 @@ def _sample(t: float, x: float = 0.0, buttons: int = BUTTON_CLUTCH) -> MasterSam
 
 
 def test_start_up_target_is_the_measured_pose_whatever_the_master_says(robot):
-    controller = TeleopController(robot, ControllerSettings(self_collision=False))
+    controller = TeleopController(robot, ControllerSettings(ik=IKSettings(self_collision=False)))
     state = _state(a2085.HOME)
     controller.reset(state)
     wild = _sample(0.0, x=0.3, buttons=0)  # far from anything, clutch released
@@ -48,7 +48,7 @@ def test_start_up_target_is_the_measured_pose_whatever_the_master_says(robot):
 
 
 def test_nan_state_gives_gravity_hold_is_counted_and_recovers(robot):
-    controller = TeleopController(robot, ControllerSettings(self_collision=False))
+    controller = TeleopController(robot, ControllerSettings(ik=IKSettings(self_collision=False)))
     state = _state(a2085.HOME)
     controller.reset(state)
     for k in range(20):
@@ -67,7 +67,7 @@ def test_nan_state_gives_gravity_hold_is_counted_and_recovers(robot):
 
 
 def test_implausible_wrist_reading_falls_back_to_the_joint_torque_estimate(robot):
-    controller = TeleopController(robot, ControllerSettings(self_collision=False))
+    controller = TeleopController(robot, ControllerSettings(ik=IKSettings(self_collision=False)))
     state = _state(a2085.HOME)
     controller.reset(state)
     state.wrench[:] = np.nan  # what the world reports for a reading beyond physical bounds
@@ -79,7 +79,7 @@ def test_implausible_wrist_reading_falls_back_to_the_joint_torque_estimate(robot
 
 
 def test_bad_master_samples_are_rejected_and_the_target_holds(robot):
-    controller = TeleopController(robot, ControllerSettings(self_collision=False))
+    controller = TeleopController(robot, ControllerSettings(ik=IKSettings(self_collision=False)))
     state = _state(a2085.HOME)
     controller.reset(state)
     for k in range(50):
@@ -96,7 +96,7 @@ def test_bad_master_samples_are_rejected_and_the_target_holds(robot):
 
 
 def test_watchdog_hold_needs_a_fresh_clutch_press(robot):
-    controller = TeleopController(robot, ControllerSettings(self_collision=False))
+    controller = TeleopController(robot, ControllerSettings(ik=IKSettings(self_collision=False)))
     state = _state(a2085.HOME)
     controller.reset(state)
     controller.step(_sample(0.0), state, 0.0)
@@ -135,11 +135,11 @@ def test_the_compiled_ik_drives_the_controller_like_the_oracle(robot):
 
 
 def test_the_python_ik_backend_is_refused_with_the_reason():
-    """ik_backend is no longer a choice: "native" is accepted (old scenarios), "python" is refused in one
-    line saying why, anything else names the one value."""
-    assert ControllerSettings(ik_backend="native").ik_backend == "native"
+    """ik_backend is no longer a choice: "native" is accepted (old scenarios, flat or nested), "python"
+    is refused in one line saying why, anything else names the one value."""
+    assert ControllerSettings.from_dict({"ik_backend": "native"}).ik.backend == "native"
     with pytest.raises(ValueError, match="custom tasks now run on the compiled solver") as refused:
-        ControllerSettings(ik_backend="python")
+        ControllerSettings.from_dict({"ik_backend": "python"})
     assert "\n" not in str(refused.value)
-    with pytest.raises(ValueError, match="ik_backend must be native, got 'fortran'"):
-        ControllerSettings(ik_backend="fortran")
+    with pytest.raises(ValueError, match=r"controller\.ik\.backend must be native, got 'fortran'"):
+        ControllerSettings.from_dict({"ik": {"backend": "fortran"}})

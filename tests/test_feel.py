@@ -23,7 +23,7 @@ from wbc.control.approach import ApproachLaw
 from wbc.control.contact_guard import TOUCHING, ContactGuard
 from wbc.control.controller import Mode, TeleopController
 from wbc.control.reference import JointReference
-from wbc.control.settings import ControllerSettings
+from wbc.control.settings import ControllerSettings, IKSettings
 from wbc.control.torque import DEFAULT_TORQUE_SHARE, TorqueController
 from wbc.runtime.session import run_sim
 
@@ -100,7 +100,7 @@ def _sample(t: float, position: np.ndarray, buttons: int = BUTTON_CLUTCH) -> Mas
 def test_the_commanded_reference_reaches_a_moving_target_within_the_conditioning_budget(robot):
     """A master moving at 0.25 m/s at the tool: the reference's tool position FK(q_ref) lags the target by
     no more than the conditioner's allowance plus one cycle."""
-    settings = ControllerSettings(self_collision=False)
+    settings = ControllerSettings(ik=IKSettings(self_collision=False))
     controller = TeleopController(robot, settings)
     state = _state_at(a2085.HOME)
     controller.reset(state)
@@ -123,7 +123,7 @@ def test_the_commanded_reference_reaches_a_moving_target_within_the_conditioning
         np.sqrt(np.mean(np.sum((references[s:] - targets[: len(targets) - s]) ** 2, axis=1)))
         for s in range(10)
     ]
-    budget = settings.conditioning_delay_s / DT + 1
+    budget = settings.retarget.conditioning_delay_s / DT + 1
     assert int(np.argmin(errors)) <= budget
     assert min(errors) < 0.1e-3
 

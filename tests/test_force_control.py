@@ -130,6 +130,6 @@ def test_the_simulated_session_records_the_force_scale_gate_and_receive_time():
     run = run_sim(scenario, None, fast=True, progress=False)
     for name in ("force_scale", "force_gate", "link_us"):
         assert run.signals[name].shape == (300, 1), name
-    assert np.all(run.signals["force_scale"] == controller_settings(scenario).force_scale)
+    assert np.all(run.signals["force_scale"] == controller_settings(scenario).force.scale)
     assert np.all(np.diff(run.signals["force_gate"][:, 0]) >= 0)  # the gate ramps in
     assert 0 < run.metrics["link_median_us"] <= run.metrics["link_p99_us"] <= run.metrics["link_max_us"]

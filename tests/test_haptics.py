@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from retarget import ForceRenderer, FrameAlignment
+from retarget.haptics import DEFAULT_FORCE_SCALE
 from robots.interfaces import BUTTON_AUX, BUTTON_CLUTCH
 from robots.touch import MAX_CONTINUOUS_FORCE, MAX_FORCE, TouchModel
 
@@ -26,10 +27,10 @@ def settle(renderer, wrench, seconds=1.5):
 def test_contact_force_is_rotated_and_scaled_below_saturation(axis, sign):
     renderer = ForceRenderer()
     contact = np.zeros(6)
-    contact[axis] = sign * 2.0  # 2 N on the tool → 0.8 N at the Touch (k = 1/2.5)
+    contact[axis] = sign * 5.0  # 5 N on the tool → 0.5 N at the Touch (k = DEFAULT_FORCE_SCALE = 0.1)
     contact[3:] = (0.3, -0.2, 0.1)  # torques are not renderable and must be ignored
     force = settle(renderer, contact)
-    expected = (1.0 / 2.5) * FrameAlignment().rotation.T @ contact[:3]
+    expected = DEFAULT_FORCE_SCALE * FrameAlignment().rotation.T @ contact[:3]
     np.testing.assert_allclose(force, expected, atol=1e-12)
 
 

@@ -22,7 +22,7 @@ from wbc.control.reflection import (
     tool_jacobian,
     wrench_from_joint_torques,
 )
-from wbc.control.torque import TorqueConfig, TorqueController
+from wbc.control.torque import TorqueController, TorqueSettings
 
 HOME = np.array([0.0, 1.2, 1.8, 2.2, -1.57, 0.0])
 ZERO = np.zeros(6)
@@ -158,7 +158,7 @@ def push_into_surface(robot, name, rotation, surface, normal, seed, depth=0.02, 
     config = Configuration(robot)
     q_start = _ik(config, seed, surface - normal * 0.01, rotation)
     q_ref = _ik(config, q_start, surface + normal * depth, rotation)
-    controller = TorqueController(robot, TorqueConfig(integral=False))
+    controller = TorqueController(robot, TorqueSettings(integral=False))
     cmd = ArmCommand()
     state = world.reset(q_start)
     history = []

@@ -9,11 +9,13 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from retarget import OPERATOR_BEHIND_ROBOT
 from robots import a2085
 from robots.model import load_a2085
 from robots.obstacles import Obstacle
-from sim.scenario import DEFAULT_ROTATION, Scenario, ScenarioError, load_scenario
+from sim.scenario import Scenario, ScenarioError, load_scenario
 from sim.touch_sim import OperatorScript, Waypoint
+from wbc.runtime.session import controller_settings
 
 CLUTCH = 1
 
@@ -29,7 +31,8 @@ def _slave_path(scenario: Scenario, dt: float = 0.005) -> tuple[np.ndarray, np.n
     """(t, stylus tip (m), ideal slave tool-tip target (m)) for the script, by the clutch contract
     p_t = p_s0 + s·R·(p_m − p_m0) re-anchored at each engagement on a slave that tracked its target."""
     script = OperatorScript(scenario.master.waypoints)
-    scale, rotation = scenario.retarget.position_scale, scenario.retarget.rotation_matrix
+    settings = controller_settings(scenario).retarget
+    scale, rotation = settings.position_scale, settings.rotation_matrix
     target = _tool_tip(np.array(scenario.robot.q0))
     hand, velocity, r = np.zeros(3), np.zeros(3), np.eye(3)
     anchor_master, anchor_slave, engaged = None, target.copy(), False
@@ -52,7 +55,7 @@ def test_default_scenario_loads():
     assert 10.0 <= scenario.duration <= 20.0
     np.testing.assert_allclose(scenario.robot.q0, a2085.HOME)
     assert scenario.retarget.position_scale == 2.5 and scenario.retarget.force_scale == 0.1
-    assert scenario.retarget.rotation == DEFAULT_ROTATION
+    np.testing.assert_array_equal(scenario.retarget.rotation, OPERATOR_BEHIND_ROBOT)
     assert all(isinstance(o, Obstacle) for o in scenario.obstacles)
     assert [o.contact for o in scenario.obstacles].count(True) == 1
     clutch = [w.buttons & CLUTCH for w in scenario.master.waypoints]
@@ -89,8 +92,10 @@ def test_missing_blocks_take_the_documented_defaults():
     assert scenario.duration == 8.0
     np.testing.assert_allclose(scenario.robot.q0, a2085.HOME)
     assert scenario.master.waypoints == (Waypoint(t=0.0, pos_mm=(0, 0, 0), rpy_deg=(0, 0, 0), buttons=1),)
-    assert (scenario.retarget.position_scale, scenario.retarget.force_scale) == (2.5, 0.1)
-    np.testing.assert_array_equal(scenario.retarget.rotation_matrix, [[0, 0, -1], [-1, 0, 0], [0, 1, 0]])
+    assert scenario.retarget.given() == {}  # left to the controller's defaults:
+    settings = controller_settings(scenario)
+    assert (settings.retarget.position_scale, settings.force.scale) == (2.5, 0.1)
+    np.testing.assert_array_equal(settings.retarget.rotation_matrix, [[0, 0, -1], [-1, 0, 0], [0, 1, 0]])
     assert scenario.obstacles == ()
     assert (scenario.network.delay_ms, scenario.network.jitter_ms, scenario.network.loss) == (0.0, 0.0, 0.0)
     assert scenario.controller == {}
@@ -105,7 +110,9 @@ def test_missing_keys_inside_a_block_take_defaults():
             "network": {"delay_ms": 20},
         }
     )
-    assert scenario.retarget.position_scale == 2.5 and scenario.retarget.force_scale == 0.2
+    assert scenario.retarget.given() == {"force_scale": 0.2}
+    settings = controller_settings(scenario)
+    assert settings.retarget.position_scale == 2.5 and settings.force.scale == 0.2
     assert scenario.master.waypoints[0] == Waypoint(t=0.5, pos_mm=(0, 0, 0), rpy_deg=(0, 0, 0), buttons=0)
     ball = scenario.obstacles[0]
     assert ball.shape == "sphere" and ball.contact is False
@@ -150,7 +157,7 @@ BOX = {"name": "b", "type": "box", "pos": [0.5, 0, 0.1], "size": [0.1, 0.1, 0.1]
         (_waypoints({"t": 0, "button": 1}), r"unknown key master\.waypoints\[0\]\.button"),
         ({"retarget": {"postion_scale": 2.0}}, r"unknown key retarget\.postion_scale"),
         ({"retarget": {"position_scale": 0.0}}, r"retarget\.position_scale must be > 0"),
-        ({"retarget": {"force_scale": -0.1}}, r"retarget\.force_scale must be ≥ 0"),
+        ({"retarget": {"force_scale": -0.1}}, r"retarget\.force_scale must be > 0"),
         ({"retarget": {"rotation": [[1, 0, 0], [0, 1, 0]]}}, r"retarget\.rotation must be a 3×3"),
         (
             {"retarget": {"rotation": [[1, 0, 0], [0, 1, 0], [0, 0, -1]]}},

@@ -24,10 +24,6 @@ from sim.scenario import MAX_DURATION_S, MAX_WAYPOINTS, Scenario, ScenarioError
         ),
         ({"network": {"delay_ms": 1e6}}, r"network\.delay_ms must be ≤ 1000 ms"),
         ({"network": {"jitter_ms": 5000}}, r"network\.jitter_ms must be ≤ 1000 ms"),
-        ({"controller": {"watchdog_s": 0.051}}, r"controller\.watchdog_s must be ≤ 0\.05 s \(50 ms\)"),
-        ({"controller": {"watchdog_s": 0.0}}, r"controller\.watchdog_s must be > 0"),
-        ({"controller": {"watchdog_s": "1"}}, r"controller\.watchdog_s must be a finite number"),
-        ({"controller": {"dt": 1e-9}}, r"controller\.dt must be within \[0\.0001, 0\.05\] s"),
     ],
 )
 def test_sizes_beyond_the_bounds_are_named(data, match):
@@ -40,7 +36,6 @@ def test_the_bounds_themselves_are_accepted():
         {
             "duration": MAX_DURATION_S,
             "network": {"delay_ms": 1000, "jitter_ms": 1000},
-            "controller": {"watchdog_s": 0.05, "dt": 0.001},
         }
     )
     assert scenario.duration == MAX_DURATION_S and scenario.network.delay_ms == 1000.0

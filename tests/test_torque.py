@@ -11,7 +11,7 @@ from robots.model import load_robot
 from robots.mujoco_model import arm_model
 from sim.world import MujocoWorld
 from wbc.control.smoothing import ReferenceSmoother
-from wbc.control.torque import DEFAULT_INTEGRAL_SHARE, TorqueConfig, TorqueController
+from wbc.control.torque import DEFAULT_INTEGRAL_SHARE, TorqueController, TorqueSettings
 
 HOME = np.array([0.0, 1.2, 1.8, 2.2, -1.57, 0.0])
 ZERO = np.zeros(6)
@@ -88,7 +88,7 @@ def run(world, controller, q0, steps, reference=None):
 
 
 def gravity_only(robot):
-    config = TorqueConfig(kp=ZERO, ki=ZERO, kd=ZERO, acceleration=False, coriolis=False, friction=False,
+    config = TorqueSettings(kp=ZERO, ki=ZERO, kd=ZERO, acceleration=False, coriolis=False, friction=False,
                           integral=False)  # fmt: skip
     return TorqueController(robot, config)
 
@@ -105,14 +105,14 @@ def test_gravity_compensation_alone_holds_twenty_random_poses(robot, world):
         drifts.append(np.max(np.linalg.norm(tool - tool[0], axis=1)))
     assert max(drifts) < 1e-3, f"tool drift over 5 s up to {max(drifts) * 1e3:.3f} mm"
     # The check can fail: without gravity compensation the same arm falls centimetres in 0.3 s.
-    fall = TorqueController(robot, TorqueConfig(kp=ZERO, ki=ZERO, kd=ZERO, gravity=False, integral=False))
+    fall = TorqueController(robot, TorqueSettings(kp=ZERO, ki=ZERO, kd=ZERO, gravity=False, integral=False))
     tool, _ = run(world, fall, HOME, 300)
     assert np.linalg.norm(tool[-1] - tool[0]) > 0.01
 
 
 def _tracking_rms(robot, world, **switches) -> float:
     """RMS joint error (deg) following a ruckig reference through three large moves."""
-    controller = TorqueController(robot, TorqueConfig(**switches))
+    controller = TorqueController(robot, TorqueSettings(**switches))
     smoother = ReferenceSmoother(world.dt, robot.limits)
     smoother.reset(HOME)
     goals = [HOME + [0.8, -0.4, -0.6, 0.8, 0.8, 1.0], HOME + [-0.6, 0.3, 0.5, -0.7, -0.6, -1.0], HOME]
@@ -154,7 +154,7 @@ def test_switched_terms_are_the_textbook_terms(robot):
     import pinocchio as pin
 
     model = pin.Model(robot.model)
-    model.armature[:] = TorqueConfig().armature
+    model.armature[:] = TorqueSettings().armature
     data = model.createData()
     rng = np.random.default_rng(4)
     q, dq, dq_ref, ddq = rng.uniform(-2, 2, 6), *(rng.uniform(-1, 1, 6) for _ in range(3))
@@ -162,7 +162,7 @@ def test_switched_terms_are_the_textbook_terms(robot):
     mass = pin.crba(model, data, q).copy()
     mass = np.triu(mass) + np.triu(mass, 1).T
     coriolis = pin.nonLinearEffects(model, data, q, dq) - g
-    friction = TorqueConfig().viscous_friction * dq_ref
+    friction = TorqueSettings().viscous_friction * dq_ref
     cases = {
         (True, True, True, True): g + mass @ ddq + coriolis + friction,
         (True, False, False, False): g,
@@ -171,8 +171,16 @@ def test_switched_terms_are_the_textbook_terms(robot):
         (False, False, False, True): friction,
     }
     for (gravity, acceleration, coriolis_on, friction_on), expected in cases.items():
-        config = TorqueConfig(kp=ZERO, ki=ZERO, kd=ZERO, integral=False, gravity=gravity)
-        config.acceleration, config.coriolis, config.friction = acceleration, coriolis_on, friction_on
+        config = TorqueSettings(
+            kp=ZERO,
+            ki=ZERO,
+            kd=ZERO,
+            integral=False,
+            gravity=gravity,
+            acceleration=acceleration,
+            coriolis=coriolis_on,
+            friction=friction_on,
+        )
         controller = TorqueController(robot, config)
         np.testing.assert_allclose(controller.compute(q, dq, q, dq_ref, ddq), expected, atol=1e-9)
         assert not controller.saturated.any()
@@ -192,13 +200,15 @@ def test_saturation_and_anti_windup(robot):
     # Reversal: no stored integral to unwind, the output is PD + gravity at once.
     e = -0.01
     tau = controller.compute(q, ZERO, q + e, ZERO, ZERO)
-    np.testing.assert_allclose(tau, g + controller.config.kp * e, atol=1e-12)
+    np.testing.assert_allclose(tau, g + np.array(controller.config.kp) * e, atol=1e-12)
     # A small persistent error (not saturating): the integral grows to its clamp and stops there.
     controller.reset()
     for _ in range(20000):
         tau = controller.compute(q, ZERO, q + 0.01, ZERO, ZERO)
     np.testing.assert_allclose(controller.integral_torque, DEFAULT_INTEGRAL_SHARE * limit, rtol=1e-12)
-    np.testing.assert_allclose(tau, g + controller.config.kp * 0.01 + DEFAULT_INTEGRAL_SHARE * limit)
+    np.testing.assert_allclose(
+        tau, g + np.array(controller.config.kp) * 0.01 + DEFAULT_INTEGRAL_SHARE * limit
+    )
     assert not controller.saturated.any()
 
 
@@ -220,7 +230,7 @@ def test_non_finite_state_gives_gravity_hold_and_recovers(robot, world):
 
 
 def test_non_finite_reference_holds_the_last_good_reference(robot):
-    config = TorqueConfig(integral=False)
+    config = TorqueSettings(integral=False)
     controller, fresh = TorqueController(robot, config), TorqueController(robot, config)
     q, dq = HOME + 0.02, np.full(6, 0.05)
     controller.compute(q, dq, HOME, np.ones(6), ZERO)
@@ -251,9 +261,9 @@ def test_bad_input_is_refused_with_the_field_named(robot):
     with pytest.raises(ValueError, match="dq_ref"):
         controller.compute(HOME, ZERO, HOME, np.zeros(5), ZERO)
     with pytest.raises(ValueError, match="kd"):
-        TorqueConfig(kd=-np.ones(6))
+        TorqueSettings(kd=-np.ones(6))
     with pytest.raises(ValueError, match="kp"):
-        TorqueController(robot, TorqueConfig(kp=np.ones(5)))
+        TorqueController(robot, TorqueSettings(kp=np.ones(5)))
     with pytest.raises(ValueError, match="dt"):
         TorqueController(robot, dt=0.0)
 
@@ -272,9 +282,9 @@ def test_feedforward_effort_bad_input(robot):
 @pytest.mark.parametrize(
     "config",
     [
-        TorqueConfig(),
-        TorqueConfig(derivative_on_reference=False, integral_zone=None),
-        TorqueConfig(gravity=False, coriolis=False, integral_limit=np.full(6, 0.5)),
+        TorqueSettings(),
+        TorqueSettings(derivative_on_reference=False, integral_zone=None),
+        TorqueSettings(gravity=False, coriolis=False, integral_limit=np.full(6, 0.5)),
     ],
     ids=["defaults", "derivative-on-measurement-no-zone", "no-gravity-no-coriolis"],
 )
@@ -291,7 +301,8 @@ def test_the_compiled_law_follows_its_equations_cycle_by_cycle(robot, config):
     data = model.createData()
     limit = controller.limit
     share = DEFAULT_INTEGRAL_SHARE * limit if config.integral_limit is None else config.integral_limit
-    bound = share / config.ki
+    kp, ki, kd = np.array(config.kp), np.array(config.ki), np.array(config.kd)
+    bound = share / ki
     zone = np.inf if config.integral_zone is None else config.integral_zone
     integral = np.zeros(6)
     rng = np.random.default_rng(7)
@@ -302,16 +313,16 @@ def test_the_compiled_law_follows_its_equations_cycle_by_cycle(robot, config):
         model_terms = pin.rnea(model, data, q, dq if config.coriolis else ZERO, ddq_ref)
         e = q_ref - q
         u = (
-            config.kp * e
-            + config.kd * ((dq_ref if config.derivative_on_reference else ZERO) - dq)
+            kp * e
+            + kd * ((dq_ref if config.derivative_on_reference else ZERO) - dq)
             + model_terms
             + config.viscous_friction * dq_ref
-            + config.ki * integral
+            + ki * integral
         )
         expected = np.clip(u, -limit, limit)
         grows = ((u - expected) * e <= 0) & ((np.abs(e) <= zone) | (e * integral < 0))
         integral = np.clip(integral + np.where(grows, e * controller.dt, 0.0), -bound, bound)
         np.testing.assert_allclose(controller.compute(q, dq, q_ref, dq_ref, ddq_ref), expected, atol=1e-9)
         np.testing.assert_array_equal(controller.saturated, expected != u)
-        np.testing.assert_allclose(controller.integral_torque, config.ki * integral, atol=1e-12)
+        np.testing.assert_allclose(controller.integral_torque, ki * integral, atol=1e-12)
     assert 0 < controller.counters.saturated < 400

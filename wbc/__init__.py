@@ -33,7 +33,14 @@ _EXPORTS = {
     # the controller
     "TeleopController": "wbc.control.controller",
     "ControllerSettings": "wbc.control.settings",
-    "TorqueConfig": "wbc.control.torque",
+    "RetargetSettings": "wbc.control.settings",
+    "IKSettings": "wbc.control.settings",
+    "SmoothingSettings": "wbc.control.settings",
+    "ContactSettings": "wbc.control.settings",
+    "ForceSettings": "wbc.control.settings",
+    "MasterSettings": "wbc.control.settings",
+    "WatchdogSettings": "wbc.control.settings",
+    "TorqueSettings": "wbc.control.torque",
     "TorqueController": "wbc.control.torque",
     "ReferenceSmoother": "wbc.control.smoothing",
     # the IK and its tasks and limits

@@ -99,9 +99,17 @@ def _link(args: argparse.Namespace, master: bool):
 
 
 def _scenario(args: argparse.Namespace):
+    """The scenario named on the command line (None: the packaged one), its controller settings
+    checked at once, so a bad setting stops the run before anything starts (the file named)."""
     from sim.scenario import load_scenario
+    from wbc.runtime.session import controller_settings
 
-    return load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario)
+    try:
+        controller_settings(scenario)
+    except ConfigurationError as exc:
+        raise ConfigurationError(f"{args.scenario or 'the packaged scenario'}: {exc}") from None
+    return scenario
 
 
 def _print_metrics(metrics: dict, paths: dict[str, Path]) -> None:
@@ -191,6 +199,17 @@ def _slave(args: argparse.Namespace) -> int:
     from wbc.runtime.remote import run_slave
 
     key, link = _link(args, master=False)
+    if args.backend == "hebi" and args.scenario is not None:
+        raise ConfigurationError(
+            "teleop slave --backend hebi reads the real cell from --config (a scenario is a simulation)"
+        )
+    if args.backend == "mujoco" and args.config is not None:
+        raise ConfigurationError("--config describes the real arm: use it with --backend hebi")
+    arm_config = None
+    if args.backend == "hebi":
+        from wbc.runtime.arm_config import load_arm_config
+
+        arm_config = load_arm_config(args.config)
     try:
         metrics = run_slave(
             _scenario(args),
@@ -203,6 +222,7 @@ def _slave(args: argparse.Namespace) -> int:
             link=link,
             dataset=dataset_request(args),
             live=_live(args, args.out),
+            arm_config=arm_config,
         )
     except LiveViewError as error:
         print(f"teleop slave: live view: {error}", file=sys.stderr)
@@ -236,6 +256,11 @@ def _replay_to(args: argparse.Namespace) -> int:
 
     out = args.out if args.out is not None else args.log.parent / "replay"
     scenario = _scenario(args) if args.scenario is not None else None
+    arm_config = None
+    if args.to == "hebi":
+        from wbc.runtime.arm_config import load_arm_config
+
+        arm_config = load_arm_config(args.config)
     try:
         result = replay_to(
             args.log,
@@ -245,6 +270,7 @@ def _replay_to(args: argparse.Namespace) -> int:
             paced=not args.fast,
             ease_scale=args.ease_scale,
             scenario=scenario,
+            arm_config=arm_config,
         )
     except (RecordingError, ImportError) as error:
         print(f"teleop replay: {error}", file=sys.stderr)
@@ -291,7 +317,7 @@ def _models(args: argparse.Namespace) -> int:
 
 
 def _link_arguments(parser: argparse.ArgumentParser, master: bool) -> None:
-    """The link options both remote halves share (README, "Two hosts")."""
+    """The link options both remote halves share (docs/link.md)."""
     parser.add_argument("--link", choices=("udp", "zenoh"), default="udp", help="transport (default udp)")
     listen_help = (
         "Zenoh endpoint to listen on (repeatable)"
@@ -380,6 +406,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     slave.add_argument("--out", type=Path, help="write metrics.json (with the packet counters) here on exit")
     slave.add_argument("--scenario", type=Path, help="scenario JSON (obstacles, retargeting, controller)")
+    slave.add_argument(
+        "--config",
+        type=Path,
+        help="with --backend hebi: the arm's config JSON (HEBI names, gains, workspace, obstacles, "
+        "controller; default: the packaged kit on its table)",
+    )
     slave.add_argument("--duration", type=float, help="seconds to run (default: until SIGINT/SIGTERM)")
     _link_arguments(slave, master=False)
     add_dataset_options(slave)
@@ -410,6 +442,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     replay.add_argument(
         "--scenario", type=Path, help="with --to mujoco: the world and start pose (default scenario)"
+    )
+    replay.add_argument(
+        "--config", type=Path, help="with --to hebi: the arm's config JSON (default: the packaged one)"
     )
     replay.add_argument(
         "--ease-scale",

@@ -49,6 +49,9 @@ DEFAULT_FEEDBACK_HZ = 1000.0
 DEFAULT_COMMAND_LIFETIME_MS = 100
 #: Default time without feedback after which ``read`` gives up (s).
 DEFAULT_FEEDBACK_TIMEOUT_S = 0.25
+#: Default discovery time before the group request (s), and how long that request waits (ms).
+DEFAULT_LOOKUP_WAIT_S = 2.0
+DEFAULT_TIMEOUT_MS = 500
 
 
 class HebiUnavailableError(DeviceUnavailableError):
@@ -137,8 +140,8 @@ class HebiBackend:
         cls,
         family: str = FAMILY,
         names: Sequence[str] = JOINT_NAMES,
-        lookup_wait_s: float = 2.0,
-        timeout_ms: int = 500,
+        lookup_wait_s: float = DEFAULT_LOOKUP_WAIT_S,
+        timeout_ms: int = DEFAULT_TIMEOUT_MS,
         feedback_hz: float = DEFAULT_FEEDBACK_HZ,
         command_lifetime_ms: int = DEFAULT_COMMAND_LIFETIME_MS,
         gains_file: str | Path | None = None,

@@ -47,12 +47,12 @@ from retarget.conditioning import ConditionedTarget
 from robots.obstacles import Obstacle
 
 #: Speed at which the tool touches a contact obstacle (m/s).
-TOUCH_SPEED = 0.02
+TOUCH_SPEED = 0.01
 #: Rate of the approach's slow-down (1/s): the allowed approach speed grows by this per metre of gap.
 APPROACH_RATE = 5.0
 #: The press's stiffness along the contact normal (N/m), and how far the operator's push counts (m).
-PRESS_STIFFNESS = 500.0
-MAX_PENETRATION = 0.015
+PRESS_STIFFNESS = 800.0
+MAX_PENETRATION = 0.01
 #: Fastest rise or fall of the press force (N/s).
 FORCE_RATE = 60.0
 #: The measured tool counts as touching a surface this close to it (m).

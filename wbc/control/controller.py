@@ -29,7 +29,7 @@ import numpy as np
 import pinocchio as pin
 
 from retarget import FrameAlignment, OrientationMode, Pose, PoseRetargeter
-from retarget.conditioning import TargetConditioner
+from retarget.conditioning import ConditionedTarget, TargetConditioner
 from retarget.haptics import ForceRenderer
 from robots.configuration import Configuration
 from robots.finite import all_finite
@@ -50,7 +50,7 @@ from wbc.control.contact_guard import ContactGuard
 from wbc.control.reference import BRAKE_JERK_TIME, JointReference
 from wbc.control.reflection import ContactEstimator
 from wbc.control.settings import ControllerSettings
-from wbc.control.torque import TorqueConfig, TorqueController
+from wbc.control.torque import TorqueController
 from wbc.control.watchdog import Watchdog
 from wbc.ik.differential import IKStatus
 from wbc.ik.native import NativeIK
@@ -73,6 +73,7 @@ class ControllerCounters:
     bad_states: int = 0
     watchdog_trips: int = 0
     wrench_estimated: int = 0
+    workspace_clamped: int = 0  # cycles whose target was moved into the workspace box
 
 
 @dataclass
@@ -121,12 +122,14 @@ class TeleopController:
         self.settings = s = settings if settings is not None else ControllerSettings()
         self.position_command = position_command
         self.dt = s.dt
-        limits = robot.limits.scaled(s.velocity_scale, s.acceleration_scale, s.jerk_scale)
+        limits = robot.limits.scaled(
+            s.smoothing.velocity_scale, s.smoothing.acceleration_scale, s.smoothing.jerk_scale
+        )
         self.limits = limits
         self.alignment = FrameAlignment(
-            rotation=s.rotation_matrix,
-            position_scale=s.position_scale,
-            orientation_mode=OrientationMode[s.orientation_mode.upper()],
+            rotation=s.retarget.rotation_matrix,
+            position_scale=s.retarget.position_scale,
+            orientation_mode=OrientationMode[s.retarget.orientation_mode.upper()],
         )
         self.retargeter = PoseRetargeter(self.alignment)
         self.reference = Configuration(robot)
@@ -135,21 +138,27 @@ class TeleopController:
         self._measured = robot.model.createData()
         self._tool = robot.frame_id(robot.tool_frame)
         self.pose_task = FrameTask(
-            robot.tool_frame, s.position_cost, s.orientation_cost, gain=s.pose_gain, lm_damping=s.lm_damping
+            robot.tool_frame,
+            s.ik.position_cost,
+            s.ik.orientation_cost,
+            gain=s.ik.pose_gain,
+            lm_damping=s.ik.lm_damping,
         )
-        self.conditioner = TargetConditioner(s.dt, s.conditioning_delay_s, s.conditioning_time_constant_s)
-        self.approach = ApproachLaw(s.dt, s.pose_gain)
+        self.conditioner = TargetConditioner(
+            s.dt, s.retarget.conditioning_delay_s, s.retarget.conditioning_time_constant_s
+        )
+        self.approach = ApproachLaw(s.dt, s.ik.pose_gain)
         self._jacobian_data = robot.model.createData()
         self._no_acceleration = np.zeros(robot.nq)
-        self.posture_task = PostureTask(s.posture_cost)
+        self.posture_task = PostureTask(s.ik.posture_cost)
         collision = None
-        if s.self_collision or obstacles:
+        if s.ik.self_collision or obstacles:
             collision = CollisionAvoidance(
                 robot,
                 obstacles,
-                self_collision=s.self_collision,
-                safety_distance=s.collision_safety_m,
-                influence_distance=s.collision_influence_m,
+                self_collision=s.ik.self_collision,
+                safety_distance=s.ik.collision_safety_m,
+                influence_distance=s.ik.collision_influence_m,
             )
         self.acceleration_limit = AccelerationLimit(limits)
         self.ik = NativeIK(
@@ -158,30 +167,30 @@ class TeleopController:
             limits=[VelocityLimit(limits), ConfigurationLimit(limits), self.acceleration_limit],
             collision=collision,
         )
-        self.joint_reference = JointReference(s.dt, limits, BRAKE_JERK_TIME / s.jerk_scale)
-        self.torque = TorqueController(
-            robot, TorqueConfig(derivative_on_reference=s.derivative_on_reference), dt=s.dt
-        )
+        self.joint_reference = JointReference(s.dt, limits, BRAKE_JERK_TIME / s.smoothing.jerk_scale)
+        self.torque = TorqueController(robot, s.torque, dt=s.dt)
         self.estimator = ContactEstimator(robot, self.torque)
         self.contact_guard = ContactGuard(
             obstacles,
             _tool_radius(robot),
             s.dt,
-            s.contact_touch_speed,
-            s.contact_approach_rate,
-            s.contact_stiffness,
-            s.contact_max_penetration_m,
-            s.contact_force_rate,
+            s.contact.touch_speed,
+            s.contact.approach_rate,
+            s.contact.stiffness,
+            s.contact.max_penetration_m,
+            s.contact.force_rate,
         )
         self.force = ForceRenderer(
             self.alignment,
-            force_scale=s.force_scale,
-            rate_limit=s.force_rate_limit,
-            enabled=s.force_feedback,
-            bandwidth=s.force_bandwidth_hz,
-            tangential_scale=s.force_tangential_scale,
+            force_scale=s.force.scale,
+            rate_limit=s.force.rate_limit,
+            enabled=s.force.feedback,
+            bandwidth=s.force.bandwidth_hz,
+            tangential_scale=s.force.tangential_scale,
         )
-        self.watchdog = Watchdog(s.watchdog_s)
+        self.watchdog = Watchdog(s.watchdog.timeout_s)
+        box = (s.retarget.workspace_min, s.retarget.workspace_max)
+        self._workspace = None if box[0] is None else (np.array(box[0]), np.array(box[1]))
         self.counters = ControllerCounters()
         self.output = CycleOutput()
         self.mode = Mode.FOLLOW
@@ -196,8 +205,7 @@ class TeleopController:
         """Seed every stage from the measured state: the first reference is where the arm is.
 
         The IK then solves one discarded step from there and is reset again: its first call ever
-        first-touches its memory (0.2–0.4 ms in the paced session), which cycle 0 would otherwise pay
-        inside its period."""
+        first-touches its memory, which cycle 0 would otherwise pay inside its period."""
         self.reference.update(state.q)
         self.posture_task.set_target(state.q)
         tool = self._tool_pose(self._anchor, self.reference.q)
@@ -214,6 +222,15 @@ class TeleopController:
         self._await_release = False
         self._heard_master = False
         self._following = False
+
+    def _clamp_to_workspace(self, goal: ConditionedTarget, low: np.ndarray, high: np.ndarray) -> None:
+        """Move the target into the workspace box (robot base frame), stopping its velocity along each
+        clamped axis: the operator may reach past the box, the tool stays inside."""
+        outside = (goal.position < low) | (goal.position > high)
+        if outside.any():
+            np.clip(goal.position, low, high, out=goal.position)
+            goal.velocity[outside] = 0.0
+            self.counters.workspace_clamped += 1
 
     # ------------------------------------------------------------------ the cycle
     def step(self, sample: MasterSample | None, state: ArmState, now: float) -> CycleOutput:
@@ -241,6 +258,8 @@ class TeleopController:
             elif self.retargeter.counters.accepted > accepted:
                 self.conditioner.push(sample.t, now, target.position, target.rotation)
             goal = self.conditioner.update(now)
+            if self._workspace is not None:
+                self._clamp_to_workspace(goal, *self._workspace)
             self.contact_guard.press(out.tool_position, goal)  # the last cycle's measured tool
             self.approach.aim(tool.translation, tool.rotation, goal)
             self.contact_guard.govern(tool.translation, self.approach.position, self.approach.gain)
@@ -261,8 +280,8 @@ class TeleopController:
             out.ik_target_position[:] = self.approach.position
             bounds = self.acceleration_limit.acceleration
             self.torque.acceleration_bounds(self.reference.q, joint_reference.reference.dq, bounds)
-            if self.settings.acceleration_scale != 1.0:
-                bounds *= self.settings.acceleration_scale
+            if self.settings.smoothing.acceleration_scale != 1.0:
+                bounds *= self.settings.smoothing.acceleration_scale
             result = self.ik.solve(self.reference, self.dt)
             ik_ok = result.status is IKStatus.SOLVED
             t_ik = clock()
@@ -314,7 +333,7 @@ class TeleopController:
 
         # Force reflection: sensed wrench, or estimated from joint torques.
         wrench = state.wrench
-        if not (self.settings.use_wrist_sensor and all_finite(wrench)):
+        if not (self.settings.force.use_wrist_sensor and all_finite(wrench)):
             wrench = self.estimator.update(state, reference.ddq)
             self.counters.wrench_estimated += 1
         out.wrench[:] = wrench

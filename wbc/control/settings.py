@@ -1,148 +1,392 @@
-"""Controller settings: one flat, documented set of defaults, overridable from a scenario's ``controller``."""
+"""The controller's settings: one tree, one default per quantity, every field settable from Python and
+from a scenario's ``controller`` block.
+
+    ControllerSettings
+    ├── dt                      control period (s), within [MIN_DT_S, MAX_DT_S]
+    ├── retarget   RetargetSettings    master → target: scale, frame, orientation, conditioning, workspace
+    ├── ik         IKSettings          the QP's costs, damping, gain and collision distances
+    ├── smoothing  SmoothingSettings   factors on the arm's velocity, acceleration and jerk limits
+    ├── contact    ContactSettings     how the tool meets and presses a contact obstacle
+    ├── torque     TorqueSettings      the torque layer's gains and switches (wbc.control.torque)
+    ├── force      ForceSettings       force reflection to the master: scale, rate, passivity, filter
+    ├── master     MasterSettings      what the master renders on its own (damping)
+    └── watchdog   WatchdogSettings    how long a stale master sample may be followed
+
+From data (a scenario's ``controller`` block, a hardware config's), :meth:`ControllerSettings.
+from_dict` takes nested blocks (``{"force": {"scale": 0.2}}``) and, for scenarios written before the
+tree, the flat keys of :data:`FLAT_KEYS` (``{"force_scale": 0.2}``). Every error is a
+:class:`~robots.errors.ConfigurationError` naming the field by its path, e.g.
+``controller.watchdog.timeout_s must be ≤ 0.05 s``, and unknown keys are errors (a typo must not fall
+back to a default silently).
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
-from typing import Any
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
 
 from retarget import DEFAULT_POSITION_SCALE, OPERATOR_BEHIND_ROBOT
+from retarget.haptics import BANDWIDTH, DEFAULT_FORCE_SCALE, RATE_LIMIT, TANGENTIAL_SCALE
+from robots import a2085
+from robots.errors import ConfigurationError
+from robots.rotations import ROTATION_TOLERANCE, rotation_defect
+from wbc.control.contact_guard import APPROACH_RATE, FORCE_RATE, MAX_PENETRATION, PRESS_STIFFNESS, TOUCH_SPEED
+from wbc.control.torque import TorqueSettings
+
+#: Bounds on the control period (s): below, no machine keeps the pace; above, the arm is not watched.
+MIN_DT_S, MAX_DT_S = 1e-4, 0.05
+#: The longest the arm may follow a stale master sample before it holds (s).
+MAX_WATCHDOG_S = 0.05
+#: Damping the master renders on its own (N·s/m), below the Touch's stable 4 N·s/m: it dissipates what
+#: a force arriving late would otherwise give back to the hand, so the passivity controller seldom has
+#: to cut the force (which the operator feels as a buzz).
+MASTER_DAMPING = 1.0
+
+Vector3 = tuple[float, float, float]
+Matrix3 = tuple[Vector3, Vector3, Vector3]
+ORIENTATION_MODES = ("full", "position", "tool_axis")
+
+
+def _fail(message: str) -> typing.NoReturn:
+    raise ConfigurationError(message)
+
+
+def _check_signs(node: object, path: str, positive: tuple[str, ...] = (), non_negative: tuple[str, ...] = ()):
+    for name in positive:
+        if not getattr(node, name) > 0:
+            _fail(f"{path}.{name} must be > 0, got {getattr(node, name)}")
+    for name in non_negative:
+        if not getattr(node, name) >= 0:
+            _fail(f"{path}.{name} must be ≥ 0, got {getattr(node, name)}")
 
 
 @dataclass(frozen=True)
-class ControllerSettings:
-    """Every tunable of one control cycle (SI units).
+class RetargetSettings:
+    """Master → slave target (:mod:`retarget`). ``position_scale``: slave m per master m;
+    ``rotation``: robot base ← Touch base; ``orientation_mode``: "full", "position" (the tool keeps its
+    orientation) or "tool_axis"; ``conditioning_delay_s`` / ``conditioning_time_constant_s``: the
+    jitter buffer's delay budget and its low-pass (:mod:`retarget.conditioning`). ``workspace_min`` /
+    ``workspace_max``: an optional box in the robot base frame (m) the tool target is clamped to."""
 
-    Retargeting: ``position_scale`` (slave m per master m), ``rotation`` (Touch → robot base),
-    ``orientation_mode`` ("full", "position" or "tool_axis"). IK: costs of the tool pose and of the
-    posture regularisation, Levenberg–Marquardt damping, collision safety/influence distances, and
-    ``ik_backend``: "native" only (:class:`wbc.ik.native.NativeIK`, the compiled solver, which also runs
-    tasks written in Python); the key stays accepted for old scenarios, and "python" is refused.
-    Limits: factors on the module velocity limits, on the torque-feasible accelerations and on the
-    jerk of a brake. Force: ``force_scale`` (master
-    N per slave N; default the inverse of the position scale), passivity on/off, whether the wrench
-    comes from the wrist sensor or is estimated from joint torques. ``watchdog_s``: time without a
-    valid master sample after which the slave holds.
-    """
-
-    dt: float = 0.001
+    PATH: ClassVar[str] = "controller.retarget"
     position_scale: float = DEFAULT_POSITION_SCALE
-    rotation: tuple[tuple[float, ...], ...] = tuple(tuple(row) for row in OPERATOR_BEHIND_ROBOT)
+    rotation: Matrix3 = tuple(tuple(float(x) for x in row) for row in OPERATOR_BEHIND_ROBOT)  # type: ignore[assignment]
     orientation_mode: str = "full"
-    position_cost: float = 1.0
-    orientation_cost: float = 0.5
-    posture_cost: float = 1e-3
-    lm_damping: float = 1.0
-    pose_gain: float = 0.25
     conditioning_delay_s: float = 0.002
     conditioning_time_constant_s: float = 0.001
-    contact_touch_speed: float = 0.01
-    contact_approach_rate: float = 5.0
-    contact_stiffness: float = 800.0
-    contact_max_penetration_m: float = 0.01
-    contact_force_rate: float = 60.0
-    force_bandwidth_hz: float = 15.0
-    force_tangential_scale: float = 0.5
-    master_damping: float = 1.0
-    ik_backend: str = "native"
-    self_collision: bool = True
-    collision_safety_m: float = 0.01
-    collision_influence_m: float = 0.05
-    velocity_scale: float = 1.0
-    acceleration_scale: float = 1.0
-    jerk_scale: float = 1.0
-    derivative_on_reference: bool = True
-    force_scale: float = 1.0 / DEFAULT_POSITION_SCALE
-    force_feedback: bool = True
-    force_rate_limit: float = 50.0
-    passivity: bool = True
-    use_wrist_sensor: bool = True
-    watchdog_s: float = 0.05
+    workspace_min: Vector3 | None = None
+    workspace_max: Vector3 | None = None
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, float) and not math.isfinite(value):
-                raise ValueError(f"controller.{f.name} must be finite, got {value}")
-        positive = (
-            "dt",
-            "position_scale",
-            "velocity_scale",
-            "acceleration_scale",
-            "jerk_scale",
-            "watchdog_s",
-            "pose_gain",
+        path = self.PATH
+        _check_signs(
+            self, path, ("position_scale",), ("conditioning_delay_s", "conditioning_time_constant_s")
         )
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise ValueError(f"controller.{name} must be positive, got {getattr(self, name)}")
-        if self.pose_gain > 1.0:
-            raise ValueError(f"controller.pose_gain must be in (0, 1], got {self.pose_gain}")
-        for name in (
-            "position_cost",
-            "orientation_cost",
-            "posture_cost",
-            "lm_damping",
-            "force_scale",
-            "conditioning_delay_s",
-            "conditioning_time_constant_s",
-            "contact_touch_speed",
-            "contact_approach_rate",
-            "contact_stiffness",
-            "contact_max_penetration_m",
-            "contact_force_rate",
-            "force_bandwidth_hz",
-            "force_tangential_scale",
-            "master_damping",
+        if self.orientation_mode not in ORIENTATION_MODES:
+            _fail(
+                f"{path}.orientation_mode must be one of {', '.join(ORIENTATION_MODES)}, "
+                f"got {self.orientation_mode!r}"
+            )
+        r = np.array(self.rotation, dtype=float)
+        if r.shape != (3, 3):
+            _fail(f"{path}.rotation must be 3×3, got shape {r.shape}")
+        defect = rotation_defect(r)
+        if defect > ROTATION_TOLERANCE:
+            _fail(f"{path}.rotation must be a proper rotation (orthonormal, det +1); defect {defect:.3g}")
+        for name in ("workspace_min", "workspace_max"):
+            value = getattr(self, name)
+            if value is not None and len(value) != 3:
+                _fail(f"{path}.{name} must hold 3 numbers (m), got {list(value)}")
+        if (self.workspace_min is None) != (self.workspace_max is None):
+            _fail(f"{path}: give both workspace_min and workspace_max, or neither")
+        if self.workspace_min is not None and not all(
+            lo < hi
+            for lo, hi in zip(self.workspace_min, self.workspace_max, strict=True)  # type: ignore[arg-type]
         ):
-            if getattr(self, name) < 0:
-                raise ValueError(f"controller.{name} must be non-negative, got {getattr(self, name)}")
-        if self.orientation_mode not in ("full", "position", "tool_axis"):
-            raise ValueError(
-                f"controller.orientation_mode must be full, position or tool_axis, got "
-                f"{self.orientation_mode!r}"
-            )
-        if self.ik_backend == "python":
-            raise ValueError(
-                'controller.ik_backend "python" is gone: custom tasks now run on the compiled solver; '
-                'drop the key or set it to "native"'
-            )
-        if self.ik_backend != "native":
-            raise ValueError(f"controller.ik_backend must be native, got {self.ik_backend!r}")
-        if not 0 <= self.collision_safety_m < self.collision_influence_m:
-            raise ValueError("controller: need 0 ≤ collision_safety_m < collision_influence_m")
-        rotation = np.asarray(self.rotation, dtype=float)
-        if rotation.shape != (3, 3):
-            raise ValueError(f"controller.rotation must be 3×3, got shape {rotation.shape}")
+            _fail(f"{path}.workspace_min must be below workspace_max on every axis")
 
     @property
     def rotation_matrix(self) -> np.ndarray:
         return np.array(self.rotation, dtype=float)
 
-    def with_overrides(self, overrides: dict[str, Any]) -> ControllerSettings:
-        """A copy with ``overrides`` applied; ValueError naming an unknown or mistyped key."""
-        known = {f.name: f for f in dataclasses.fields(self)}
-        values: dict[str, Any] = {}
+
+@dataclass(frozen=True)
+class IKSettings:
+    """The differential IK (:mod:`wbc.ik`): costs of the tool's position and orientation and of the
+    posture regularisation, Levenberg–Marquardt damping, ``pose_gain`` (share of the pose error closed
+    per cycle, in (0, 1]), self-collision on/off and the collision safety/influence distances (m).
+    ``backend`` is "native", the compiled solver (which also runs tasks written in Python)."""
+
+    PATH: ClassVar[str] = "controller.ik"
+    backend: str = "native"
+    position_cost: float = 1.0
+    orientation_cost: float = 0.5
+    posture_cost: float = 1e-3
+    lm_damping: float = 1.0
+    pose_gain: float = 0.25
+    self_collision: bool = True
+    collision_safety_m: float = 0.01
+    collision_influence_m: float = 0.05
+
+    def __post_init__(self) -> None:
+        path = self.PATH
+        _check_signs(
+            self, path, ("pose_gain",), ("position_cost", "orientation_cost", "posture_cost", "lm_damping")
+        )
+        if self.pose_gain > 1.0:
+            _fail(f"{path}.pose_gain must be in (0, 1], got {self.pose_gain}")
+        if self.backend == "python":
+            _fail(
+                f'{path}.backend "python" is gone: custom tasks now run on the compiled solver; '
+                'drop the key or set it to "native"'
+            )
+        if self.backend != "native":
+            _fail(f"{path}.backend must be native, got {self.backend!r}")
+        if not 0 <= self.collision_safety_m < self.collision_influence_m:
+            _fail(f"{path}: need 0 ≤ collision_safety_m < collision_influence_m")
+
+
+@dataclass(frozen=True)
+class SmoothingSettings:
+    """Factors on the joint reference's limits (:mod:`wbc.control.reference`): the modules' velocity
+    limits, the torque-feasible accelerations, and the jerk of a brake."""
+
+    PATH: ClassVar[str] = "controller.smoothing"
+    velocity_scale: float = 1.0
+    acceleration_scale: float = 1.0
+    jerk_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        _check_signs(self, self.PATH, ("velocity_scale", "acceleration_scale", "jerk_scale"))
+
+
+@dataclass(frozen=True)
+class ContactSettings:
+    """How the tool meets a contact obstacle (:mod:`wbc.control.contact_guard`): the touch speed (m/s),
+    the approach's slow-down rate (1/s), the press stiffness along the normal (N/m), how deep the
+    operator's push counts (m) and the fastest rise or fall of the press force (N/s)."""
+
+    PATH: ClassVar[str] = "controller.contact"
+    touch_speed: float = TOUCH_SPEED
+    approach_rate: float = APPROACH_RATE
+    stiffness: float = PRESS_STIFFNESS
+    max_penetration_m: float = MAX_PENETRATION
+    force_rate: float = FORCE_RATE
+
+    def __post_init__(self) -> None:
+        _check_signs(
+            self,
+            self.PATH,
+            ("touch_speed", "force_rate"),
+            ("approach_rate", "stiffness", "max_penetration_m"),
+        )
+
+
+@dataclass(frozen=True)
+class ForceSettings:
+    """Force reflection (:mod:`retarget.haptics`): ``scale`` master N per slave N (see
+    :data:`retarget.haptics.DEFAULT_FORCE_SCALE` for the default's reason), ``feedback`` on/off,
+    ``rate_limit`` (N/s), ``passivity`` on/off, ``use_wrist_sensor`` (else the wrench is estimated from
+    joint torques), ``bandwidth_hz`` of the force low-pass and ``tangential_scale`` (the share of the
+    sideways force rendered)."""
+
+    PATH: ClassVar[str] = "controller.force"
+    scale: float = DEFAULT_FORCE_SCALE
+    feedback: bool = True
+    rate_limit: float = RATE_LIMIT
+    passivity: bool = True
+    use_wrist_sensor: bool = True
+    bandwidth_hz: float = BANDWIDTH
+    tangential_scale: float = TANGENTIAL_SCALE
+
+    def __post_init__(self) -> None:
+        _check_signs(self, self.PATH, ("scale", "rate_limit", "bandwidth_hz"), ("tangential_scale",))
+
+
+@dataclass(frozen=True)
+class MasterSettings:
+    """What the master renders on its own: ``damping`` (N·s/m, :data:`MASTER_DAMPING`)."""
+
+    PATH: ClassVar[str] = "controller.master"
+    damping: float = MASTER_DAMPING
+
+    def __post_init__(self) -> None:
+        _check_signs(self, self.PATH, (), ("damping",))
+
+
+@dataclass(frozen=True)
+class WatchdogSettings:
+    """``timeout_s``: time without a valid master sample after which the slave holds, ≤
+    :data:`MAX_WATCHDOG_S`."""
+
+    PATH: ClassVar[str] = "controller.watchdog"
+    timeout_s: float = MAX_WATCHDOG_S
+
+    def __post_init__(self) -> None:
+        _check_signs(self, self.PATH, ("timeout_s",))
+        if self.timeout_s > MAX_WATCHDOG_S:
+            _fail(f"{self.PATH}.timeout_s must be ≤ {MAX_WATCHDOG_S} s (50 ms), got {self.timeout_s}")
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Every tunable of one control cycle (SI units); the tree is drawn in the module docstring."""
+
+    PATH: ClassVar[str] = "controller"
+    dt: float = 0.001
+    retarget: RetargetSettings = field(default_factory=RetargetSettings)
+    ik: IKSettings = field(default_factory=IKSettings)
+    smoothing: SmoothingSettings = field(default_factory=SmoothingSettings)
+    contact: ContactSettings = field(default_factory=ContactSettings)
+    torque: TorqueSettings = field(default_factory=TorqueSettings)
+    force: ForceSettings = field(default_factory=ForceSettings)
+    master: MasterSettings = field(default_factory=MasterSettings)
+    watchdog: WatchdogSettings = field(default_factory=WatchdogSettings)
+
+    def __post_init__(self) -> None:
+        if not MIN_DT_S <= self.dt <= MAX_DT_S:
+            _fail(f"controller.dt must be within [{MIN_DT_S}, {MAX_DT_S}] s, got {self.dt}")
+        self.torque.check(len(a2085.JOINT_NAMES))
+
+    @classmethod
+    def from_dict(cls, data: Any) -> ControllerSettings:
+        """The defaults with ``data`` (a ``controller`` block) applied; see the module docstring."""
+        return cls().with_overrides(data)
+
+    def with_overrides(self, overrides: Any, retarget: dict[str, Any] | None = None) -> ControllerSettings:
+        """A copy with ``overrides`` (nested blocks and/or :data:`FLAT_KEYS`) applied, and ``retarget``,
+        a scenario's ``retarget`` block (flat keys too); ConfigurationError naming the first unknown,
+        mistyped or out-of-range field, or a quantity given twice."""
+        if not isinstance(overrides, dict):
+            _fail(f"controller must be an object of settings, got {type(overrides).__name__}")
+        nested: dict[str, Any] = {}
+        given: dict[str, str] = {}  # canonical path → the key it was given as
+        for key, value in (retarget or {}).items():
+            _put(nested, given, FLAT_KEYS[key], value, f"retarget.{key}")
         for key, value in overrides.items():
-            if key not in known:
-                raise ValueError(
-                    f"controller.{key} is not a controller setting; known: {', '.join(sorted(known))}"
-                )
-            current = getattr(self, key)
-            if isinstance(current, bool):
-                if not isinstance(value, bool):
-                    raise ValueError(f"controller.{key} must be true or false, got {value!r}")
-            elif isinstance(current, float):
-                if isinstance(value, bool) or not isinstance(value, int | float):
-                    raise ValueError(f"controller.{key} must be a number, got {value!r}")
-                value = float(value)
-            elif isinstance(current, str):
-                if not isinstance(value, str):
-                    raise ValueError(f"controller.{key} must be a string, got {value!r}")
-            elif key == "rotation":
-                value = tuple(tuple(float(x) for x in row) for row in value)
-            values[key] = value
-        return dataclasses.replace(self, **values)
+            parts = FLAT_KEYS.get(key, (key,))
+            if isinstance(value, dict) and len(parts) == 1:
+                for inner, inner_value in value.items():
+                    _put(nested, given, (key, inner), inner_value, f"controller.{key}.{inner}")
+            else:
+                _put(nested, given, parts, value, f"controller.{key}")
+        return apply_overrides(self, nested, "controller")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The whole tree as nested JSON-ready data (``from_dict(s.to_dict()) == s``)."""
+        return _plain(self)
+
+
+#: The flat keys of scenarios written before the tree, and where each now lives.
+FLAT_KEYS: dict[str, tuple[str, ...]] = {
+    "position_scale": ("retarget", "position_scale"),
+    "rotation": ("retarget", "rotation"),
+    "orientation_mode": ("retarget", "orientation_mode"),
+    "conditioning_delay_s": ("retarget", "conditioning_delay_s"),
+    "conditioning_time_constant_s": ("retarget", "conditioning_time_constant_s"),
+    "ik_backend": ("ik", "backend"),
+    "position_cost": ("ik", "position_cost"),
+    "orientation_cost": ("ik", "orientation_cost"),
+    "posture_cost": ("ik", "posture_cost"),
+    "lm_damping": ("ik", "lm_damping"),
+    "pose_gain": ("ik", "pose_gain"),
+    "self_collision": ("ik", "self_collision"),
+    "collision_safety_m": ("ik", "collision_safety_m"),
+    "collision_influence_m": ("ik", "collision_influence_m"),
+    "velocity_scale": ("smoothing", "velocity_scale"),
+    "acceleration_scale": ("smoothing", "acceleration_scale"),
+    "jerk_scale": ("smoothing", "jerk_scale"),
+    "contact_touch_speed": ("contact", "touch_speed"),
+    "contact_approach_rate": ("contact", "approach_rate"),
+    "contact_stiffness": ("contact", "stiffness"),
+    "contact_max_penetration_m": ("contact", "max_penetration_m"),
+    "contact_force_rate": ("contact", "force_rate"),
+    "derivative_on_reference": ("torque", "derivative_on_reference"),
+    "force_scale": ("force", "scale"),
+    "force_feedback": ("force", "feedback"),
+    "force_rate_limit": ("force", "rate_limit"),
+    "passivity": ("force", "passivity"),
+    "use_wrist_sensor": ("force", "use_wrist_sensor"),
+    "force_bandwidth_hz": ("force", "bandwidth_hz"),
+    "force_tangential_scale": ("force", "tangential_scale"),
+    "master_damping": ("master", "damping"),
+    "watchdog_s": ("watchdog", "timeout_s"),
+}
+
+
+def _put(nested: dict[str, Any], given: dict[str, str], parts: tuple[str, ...], value: Any, key: str) -> None:
+    path = ".".join(parts)
+    if path in given:
+        _fail(f"controller.{path} is given twice, as {given[path]} and as {key}")
+    given[path] = key
+    node = nested
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+    node[parts[-1]] = value
+
+
+def apply_overrides(node: Any, overrides: dict[str, Any], path: str) -> Any:
+    """``node`` (a frozen settings dataclass) with ``overrides`` applied, each value checked against
+    its field's type; nested settings recurse. ConfigurationError names ``path.field``."""
+    hints = typing.get_type_hints(type(node))
+    known = {f.name for f in dataclasses.fields(node)}
+    values: dict[str, Any] = {}
+    for name, value in overrides.items():
+        if name not in known:
+            _fail(f"{path}.{name} is not a setting; known: {', '.join(sorted(known))}")
+        current = getattr(node, name)
+        if dataclasses.is_dataclass(current):
+            if not isinstance(value, dict):
+                _fail(f"{path}.{name} must be an object, got {value!r}")
+            values[name] = apply_overrides(current, value, f"{path}.{name}")
+        else:
+            values[name] = _coerce(hints[name], value, f"{path}.{name}")
+    return dataclasses.replace(node, **values)
+
+
+def _coerce(hint: Any, value: Any, name: str) -> Any:
+    """``value`` as the type ``hint`` names (bool, int, float, str, a tuple of those or of rows, or
+    one of those | None); ConfigurationError naming the field otherwise."""
+    options = typing.get_args(hint) if isinstance(hint, types.UnionType) else (hint,)
+    if value is None:
+        if type(None) in options:
+            return None
+        _fail(f"{name} may not be null")
+    kind = next(o for o in options if o is not type(None))
+    origin = typing.get_origin(kind) or kind
+    if kind is bool:
+        if not isinstance(value, bool):
+            _fail(f"{name} must be true or false, got {value!r}")
+        return value
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            _fail(f"{name} must be an integer, got {value!r}")
+        return value
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            _fail(f"{name} must be a finite number, got {value!r}")
+        return float(value)
+    if kind is str:
+        if not isinstance(value, str):
+            _fail(f"{name} must be a string, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple | np.ndarray):
+            _fail(f"{name} must be a list, got {value!r}")
+        inner = typing.get_args(kind)[0]
+        return tuple(_coerce(inner, v, f"{name}[{i}]") for i, v in enumerate(value))
+    raise TypeError(f"no coercion for {kind!r}")  # a settings field of a type this builder lacks
+
+
+def _plain(node: Any) -> Any:
+    if dataclasses.is_dataclass(node):
+        return {f.name: _plain(getattr(node, f.name)) for f in dataclasses.fields(node)}
+    if isinstance(node, tuple):
+        return [_plain(v) for v in node]
+    return node

@@ -35,16 +35,17 @@ state holds the last good reference position at rest (PD + gravity), counted in
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 import pinocchio as pin
 
 from robots import a2085
+from robots.errors import ConfigurationError
 from robots.model import RobotModel
 from wbc.control import _torque_kernel
 
-# Defaults tuned for the A-2085-06 twin in MuJoCo at 1 kHz (tests/test_torque.py; README): stiffness near
+# Defaults for the A-2085-06 twin in MuJoCo at 1 kHz (tests/test_torque.py checks them): stiffness near
 # HEBI's position gains (A-2085-06.xml: 50 75 30 10 5 5 N·m/rad), giving ω_n ≈ 14–30 rad/s at the median
 # joint inertia (armature included); damping K_D + B near critical (ζ ≈ 0.9–1.1) there; integral time
 # K_P/K_I = 0.5 s, well below ω_n, so the integral only removes steady model errors (a payload).
@@ -66,37 +67,39 @@ DEFAULT_ACCELERATION_FLOOR = 0.1
 DEFAULT_INTEGRAL_ZONE = 0.02
 
 
-def _array(values: tuple[float, ...]) -> np.ndarray:
-    return np.array(values, dtype=float)
+Vector = tuple[float, ...]
 
 
-@dataclass
-class TorqueConfig:
-    """Gains (per joint) and switches of the torque layer; see the module docstring for the law.
+@dataclass(frozen=True)
+class TorqueSettings:
+    """Gains (per joint) and switches of the torque layer (``controller.torque`` of the settings tree);
+    see the module docstring for the law. Per-joint values are stored as tuples (arrays are accepted).
 
     ``integral_limit`` is the bound on |K_I ∫e| (N·m); None means ``DEFAULT_INTEGRAL_SHARE`` of the
-    torque limit. ``armature`` and ``viscous_friction`` are the plant's reflected rotor inertia
-    (kg·m²) and gearbox damping (N·m·s/rad); the defaults are the MuJoCo twin's.
-    ``derivative_on_reference``: the damping acts on ė = q̇_ref − q̇ (best tracking); off, on −q̇ only
-    (the study's law (34)), which keeps reference motion from turning into contact force — the
-    better choice over a delayed link, where that force comes back late.
+    torque limit. ``integral_zone`` (rad; None: everywhere) is where a joint integrates.
+    ``armature`` and ``viscous_friction`` are the plant's reflected rotor inertia (kg·m²) and gearbox
+    damping (N·m·s/rad); the defaults are the MuJoCo twin's. ``derivative_on_reference``: the damping
+    acts on ė = q̇_ref − q̇ (best tracking); off, on −q̇ only (the study's law (34)), which keeps
+    reference motion from turning into contact force — the better choice over a delayed link, where
+    that force comes back late. ``torque_share`` and ``acceleration_floor`` shape the torque-feasible
+    acceleration bounds (:meth:`TorqueController.acceleration_bounds`).
     """
 
-    kp: np.ndarray = field(default_factory=lambda: _array(DEFAULT_KP))
-    ki: np.ndarray = field(default_factory=lambda: _array(DEFAULT_KI))
-    kd: np.ndarray = field(default_factory=lambda: _array(DEFAULT_KD))
-    integral_limit: np.ndarray | None = None
+    kp: Vector = DEFAULT_KP
+    ki: Vector = DEFAULT_KI
+    kd: Vector = DEFAULT_KD
+    integral_limit: Vector | None = None
     integral_zone: float | None = DEFAULT_INTEGRAL_ZONE
-    armature: np.ndarray = field(default_factory=lambda: np.array([a.armature for a in a2085.ACTUATORS]))
-    viscous_friction: np.ndarray = field(
-        default_factory=lambda: np.array([a.damping for a in a2085.ACTUATORS])
-    )
+    armature: Vector = tuple(a.armature for a in a2085.ACTUATORS)
+    viscous_friction: Vector = tuple(a.damping for a in a2085.ACTUATORS)
     gravity: bool = True
     acceleration: bool = True
     coriolis: bool = True
     friction: bool = True
     integral: bool = True
     derivative_on_reference: bool = True
+    torque_share: float = DEFAULT_TORQUE_SHARE
+    acceleration_floor: float = DEFAULT_ACCELERATION_FLOOR
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -105,15 +108,22 @@ class TorqueConfig:
                 continue
             array = np.array(value, dtype=float).reshape(-1)
             if not np.all(np.isfinite(array)) or np.any(array < 0):
-                raise ValueError(f"TorqueConfig.{f.name} must be finite and ≥ 0, got {value!r}")
-            setattr(self, f.name, array)
+                raise ConfigurationError(f"controller.torque.{f.name} must be finite and ≥ 0, got {value!r}")
+            if isinstance(value, tuple | list | np.ndarray):
+                object.__setattr__(self, f.name, tuple(float(v) for v in array))
+        if not 0 < self.torque_share <= 1:
+            raise ConfigurationError(
+                f"controller.torque.torque_share must be in (0, 1], got {self.torque_share}"
+            )
 
     def check(self, n: int) -> None:
         """ValueError naming the first per-joint field whose length is not ``n``."""
         for name in ("kp", "ki", "kd", "integral_limit", "armature", "viscous_friction"):
             value = getattr(self, name)
-            if value is not None and value.shape != (n,):
-                raise ValueError(f"TorqueConfig.{name} has shape {value.shape}, the arm has {n} joints")
+            if value is not None and len(value) != n:
+                raise ConfigurationError(
+                    f"controller.torque.{name} has {len(value)} values, the arm has {n} joints"
+                )
 
 
 @dataclass
@@ -134,10 +144,10 @@ class TorqueController:
     array each time, refilled in place.
     """
 
-    def __init__(self, robot: RobotModel, config: TorqueConfig | None = None, dt: float = 0.001) -> None:
+    def __init__(self, robot: RobotModel, config: TorqueSettings | None = None, dt: float = 0.001) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt}")
-        self.config = config if config is not None else TorqueConfig()
+        self.config = config if config is not None else TorqueSettings()
         c = self.config
         n = robot.nq
         c.check(n)
@@ -146,19 +156,23 @@ class TorqueController:
         self.limit = np.array(robot.limits.effort, dtype=float)
         model = pin.Model(robot.model)
         model.armature[:] = c.armature
-        limit = c.integral_limit
-        limit = DEFAULT_INTEGRAL_SHARE * self.limit if limit is None else limit
+        ki = np.array(c.ki)
+        limit = (
+            DEFAULT_INTEGRAL_SHARE * self.limit if c.integral_limit is None else np.array(c.integral_limit)
+        )
         with np.errstate(divide="ignore", invalid="ignore"):
-            integral_bound = np.where(c.ki > 0, limit / c.ki, 0.0)  # the clamp on ∫e
+            integral_bound = np.where(ki > 0, limit / ki, 0.0)  # the clamp on ∫e
+        self._ki = ki
+        self._share, self._floor = c.torque_share, c.acceleration_floor
         self._kernel = _torque_kernel.TorqueKernel(
             model.saveToString(),
             self.dt,
-            c.kp,
-            c.ki,
-            c.kd,
+            np.array(c.kp),
+            ki,
+            np.array(c.kd),
             self.limit,
             integral_bound,
-            c.viscous_friction,
+            np.array(c.viscous_friction),
             gravity=c.gravity,
             acceleration=c.acceleration,
             coriolis=c.coriolis,
@@ -196,8 +210,6 @@ class TorqueController:
         q: np.ndarray,
         dq: np.ndarray,
         out: np.ndarray,
-        share: float = DEFAULT_TORQUE_SHARE,
-        floor: float = DEFAULT_ACCELERATION_FLOOR,
     ) -> float:
         """The joint accelerations the modules' torque allows at (q, q̇), into ``out`` (rad/s²):
 
@@ -207,8 +219,9 @@ class TorqueController:
         (M with the armature). Every q̈ with |q̈_i| ≤ s w_i then needs |M q̈ + h|_j ≤ share·τ_j on every
         joint at once, whatever the signs: the worst case of a box is Σ_i |M_ji| a_i. Each joint gets
         the same fraction s of what it could do alone. The floor keeps a joint able to brake where
-        gravity and Coriolis already take its whole share (s = 0). Returns s."""
-        return self._kernel.acceleration_bounds(q, dq, share, floor, out)
+        gravity and Coriolis already take its whole share (s = 0). ``share`` and ``floor`` are the
+        settings' ``torque_share`` and ``acceleration_floor``. Returns s."""
+        return self._kernel.acceleration_bounds(q, dq, self._share, self._floor, out)
 
     def gravity(self, q: np.ndarray) -> np.ndarray:
         """g(q), the torque that holds the arm still at q (a fresh array)."""
@@ -243,7 +256,7 @@ class TorqueController:
     @property
     def integral_torque(self) -> np.ndarray:
         """K_I ∫e dt, the integral term's current torque (a fresh array)."""
-        return self.config.ki * self._kernel.integral_state()
+        return self._ki * self._kernel.integral_state()
 
     def compute(
         self, q: np.ndarray, dq: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray

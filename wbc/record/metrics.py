@@ -91,7 +91,7 @@ def compute_metrics(
     period_s: float,
     max_master_force: float,
 ) -> dict[str, float | None]:
-    """Flat numbers that say whether the run was good (see the README for each definition).
+    """Flat numbers that say whether the run was good (the module docstring defines the feel ones).
 
     ``rotation`` maps Touch-frame vectors to the robot base frame, so the force the Touch should
     render for a contact force F (base frame) is ``force_scale · Rᵀ F``.

@@ -105,7 +105,7 @@ def open_live(
         "cycle_us": out.compute_us,
     }
     settings = controller.settings
-    scene = scene_from_model(model, settings.rotation_matrix, settings.force_scale)
+    scene = scene_from_model(model, settings.retarget.rotation_matrix, settings.force.scale)
     stream = LiveStream(
         scene,
         signals,

@@ -32,16 +32,13 @@ from retarget.passivity import PassivityController
 from robots.interfaces import BUTTON_CLUTCH, MasterDevice, MasterSample
 from sim.network import ImpairedLink, NetworkConfig
 from sim.touch_sim import SimulatedTouch, Waypoint
+from wbc.control.settings import MASTER_DAMPING
 from wbc.link.packets import SlaveFeedback
 from wbc.link.udp import UdpLink
 from wbc.record.recorder import Recorder, read_recording
 from wbc.runtime.force_control import ForceRequest
 from wbc.runtime.loop import Schedule, run_loop
 
-#: Damping the master renders on its own (N·s/m), below the Touch's stable 4 N·s/m: it dissipates what
-#: a force arriving late would otherwise give back to the hand, so the passivity controller seldom has
-#: to cut the force (which the operator feels as a buzz).
-MASTER_DAMPING = 1.0
 #: The master stops rendering a force that has not been refreshed for this long (s).
 FORCE_TIMEOUT_S = 0.02
 #: How long the master process may take to start (spawn, imports, socket) before it counts as failed (s).

@@ -6,12 +6,12 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-#: Spin for the last this-long of each period and sleep only before it, so a 1 kHz loop never sleeps.
-#: time.sleep overshoots by 50–100 µs, and on this VM a core that idles comes back with cold caches,
-#: so a loop that slept most of its period met fewer deadlines than one that spun (README).
+#: Spin for the last this-long of each period and sleep only before it, so a 1 kHz loop never sleeps:
+#: time.sleep overshoots by tens of µs, and a core that idles comes back with cold caches, so a loop
+#: that sleeps most of its period meets fewer deadlines than one that spins (docs/performance.md).
 SPIN_S = 2e-3
 #: Idle work runs only when at least this much of the period is left after the cycle's work: a block
-#: write of the recorder costs tens of µs (docs/recording.md), so it ends well before the deadline.
+#: write of the recorder is short next to that (docs/recording.md), so it ends before the deadline.
 IDLE_BUDGET_S = 300e-6
 
 

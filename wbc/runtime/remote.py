@@ -41,6 +41,7 @@ from wbc.link.packets import Status
 from wbc.link.transports import LinkOptions, open_link
 from wbc.record.log import write_log
 from wbc.record.recorder import Recorder, layout_path
+from wbc.runtime.arm_config import ArmConfig, load_arm_config
 from wbc.runtime.errors import SessionError
 from wbc.runtime.histogram import LogHistogram
 from wbc.runtime.live import LiveOptions, open_live
@@ -108,7 +109,7 @@ def run_master(
         end.close()
         raise
     station = MasterStation(
-        touch, end, settings.dt, settings.passivity, advance=advance, damping=settings.master_damping
+        touch, end, settings.dt, settings.force.passivity, advance=advance, damping=settings.master.damping
     )
     target = _describe(options)
     failure: str | None = None
@@ -252,30 +253,37 @@ def run_slave(
     link: LinkOptions | None = None,
     dataset: DatasetRequest | None = None,
     live: LiveOptions | None = None,
+    arm_config: ArmConfig | None = None,
 ) -> dict:
     """Serve the master until the duration ends or a signal arrives; writes metrics.json and log.mcap
     into ``out_dir`` and appends the session to ``dataset`` when given; ``live`` streams the arm to the
     browser meanwhile (:mod:`wbc.runtime.live`).
 
-    On the real arm (``backend`` "hebi") the arm is parked before its modules are released, however
-    the loop ends; an exception in the loop is then raised as a SessionError naming it."""
+    The simulated arm (``backend`` "mujoco") lives in the scenario's world and takes its settings. The
+    real arm ("hebi") takes its modules, cell, workspace and settings from ``arm_config`` (None: the
+    packaged config), never from the simulation's scenario; it is parked before its modules are
+    released, however the loop ends, and an exception in the loop is then raised as a SessionError."""
     robot = load_robot()
-    settings = controller_settings(scenario)
     table = Table()
     arm: Backend
     world: MujocoWorld | None = None
     if backend == "mujoco":
-        world = MujocoWorld(scenario.obstacles, control_dt=settings.dt, table=table)
+        settings = controller_settings(scenario)
+        cell = scenario.obstacles
+        world = MujocoWorld(cell, control_dt=settings.dt, table=table)
         world.reset(np.array(scenario.robot.q0))
         world.check_start()
         arm, advance, position_command = world, world.step, False
+        obstacles = (*cell, table_obstacle(table))
     elif backend == "hebi":
         from robots.devices.hebi import HebiBackend
 
-        arm, advance, position_command = HebiBackend.connect(), None, True
+        arm_config = arm_config if arm_config is not None else load_arm_config()
+        settings, cell = arm_config.settings, arm_config.obstacles
+        arm, advance, position_command = HebiBackend.connect(**arm_config.connect_options()), None, True
+        obstacles = cell
     else:
         raise ValueError(f"unknown backend {backend!r}; use 'mujoco' or 'hebi'")
-    obstacles = (*scenario.obstacles, table_obstacle(table))
     controller = TeleopController(robot, settings, obstacles, position_command=position_command)
     options = link if link is not None else LinkOptions("udp", listen, remote=remote)
     try:
@@ -286,7 +294,7 @@ def run_slave(
     station = SlaveStation(controller, arm, end, advance=advance)
     stream = None
     if live is not None:
-        model = world.model if world is not None else scene_spec(scenario.obstacles, table=table).compile()
+        model = world.model if world is not None else scene_spec(cell, table=table).compile()
         try:
             stream = open_live(live, station, model, None, lambda: math.nan, cycles=None)
         except BaseException:
@@ -377,6 +385,7 @@ def run_slave(
         "sessions": counters.sessions,
         "rejected_by_reason": {reason.value: n for reason, n in counters.rejected.items() if n},
         "watchdog_trips": controller.counters.watchdog_trips,
+        "workspace_clamped": controller.counters.workspace_clamped,
         "engagements": controller.retargeter.counters.engagements,
         "tool_travel_mm": 1e3 * travel[0],
         "force_scale": force.force_scale_goal,
@@ -387,14 +396,17 @@ def run_slave(
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-        log_metrics = metrics | {
-            "force_scale": settings.force_scale,
-            "rotation": settings.rotation_matrix.ravel().tolist(),
-            "scenario": scenario.to_dict(),
-        }
+        log_metrics = (
+            metrics
+            | {
+                "force_scale": settings.force.scale,
+                "rotation": settings.retarget.rotation_matrix.ravel().tolist(),
+            }
+            | ({"scenario": scenario.to_dict()} if world is not None else {"arm_config": arm_config.source})
+        )
         write_log(out_dir / "log.mcap", signals, log_metrics)
         (out_dir / RECORDING).unlink(missing_ok=True)  # log.mcap now holds it
         layout_path(out_dir / RECORDING).unlink(missing_ok=True)
     if dataset is not None:
-        metrics["dataset"] = str(append_to_dataset(dataset, signals, scenario.obstacles))
+        metrics["dataset"] = str(append_to_dataset(dataset, signals, cell))
     return metrics

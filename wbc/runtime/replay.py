@@ -38,8 +38,9 @@ from robots.interfaces import ArmCommand, ArmState, Backend
 from robots.limits import JointLimits
 from robots.model import RobotModel
 from wbc.control.smoothing import ReferenceSmoother
-from wbc.control.torque import TorqueConfig, TorqueController
+from wbc.control.torque import TorqueController, TorqueSettings
 from wbc.record.log import read_log
+from wbc.runtime.arm_config import ArmConfig, load_arm_config
 from wbc.runtime.pacing import RateKeeper
 
 #: Default share of the arm's velocity, acceleration and jerk limits the ease-in may use.
@@ -197,20 +198,22 @@ def replay(
     ease_scale: float = DEFAULT_EASE_SCALE,
     hold_s: float = DEFAULT_HOLD_S,
     on_phase: Callable[[int], None] | None = None,
+    torque: TorqueSettings | None = None,
 ) -> ReplayResult:
     """Play ``recording`` on ``backend`` (module docstring) and close it; returns the replay's record.
 
     ``position_command``: the backend closes its own position/velocity loops (HEBI). ``advance()`` steps
     a simulated backend by one period after each write. ``paced=False`` runs as fast as the machine
     allows (a simulated backend only: its time is its own). ``stop_requested()`` is polled every
-    cycle; once true the arm brakes, holds and is released. ``on_phase(phase)`` is told each phase."""
+    cycle; once true the arm brakes, holds and is released. ``on_phase(phase)`` is told each phase;
+    ``torque`` the torque layer's settings (default: the controller's)."""
     if not (math.isfinite(ease_scale) and 0 < ease_scale <= 1):
         raise ValueError(f"ease_scale must be in (0, 1], got {ease_scale}")
     if not (math.isfinite(hold_s) and hold_s >= 0):
         raise ValueError(f"hold_s must be ≥ 0 s, got {hold_s}")
     dt = backend.dt
     limits = robot.limits
-    torque = TorqueController(robot, TorqueConfig(), dt=dt)
+    torque_layer = TorqueController(robot, torque, dt=dt)
     command = ArmCommand(tau=np.zeros(robot.nq), q=np.full(robot.nq, np.nan), dq=np.full(robot.nq, np.nan))
     trace = _Trace(robot.nq, int((recording.t[-1] + hold_s + 10.0) / dt) + 1)
     pacer = RateKeeper(dt) if paced else None
@@ -223,11 +226,11 @@ def replay(
             on_phase(phase)
         state = backend.read()
         if position_command:
-            command.tau[:] = torque.feedforward_effort(state.q, dq, ddq)
+            command.tau[:] = torque_layer.feedforward_effort(state.q, dq, ddq)
             command.q[:] = q
             command.dq[:] = dq
         else:
-            command.tau[:] = torque.compute(state.q, state.dq, q, dq, ddq)
+            command.tau[:] = torque_layer.compute(state.q, state.dq, q, dq, ddq)
         backend.write(command)
         trace.add(clock[0], phase, state, q, dq, ddq, command.tau)
         if advance is not None:
@@ -296,7 +299,7 @@ def replay(
         "brake_s": brake_s,
         "max_playback_joint_error_rad": float(error.max()) if error.size else None,
         "deadline_misses": pacer.misses if pacer is not None else 0,
-        "torque_saturated_cycles": torque.counters.saturated,
+        "torque_saturated_cycles": torque_layer.counters.saturated,
     }
     return ReplayResult(signals, metrics)
 
@@ -310,10 +313,12 @@ def replay_to(
     paced: bool = True,
     ease_scale: float = DEFAULT_EASE_SCALE,
     scenario=None,
+    arm_config: ArmConfig | None = None,
     announce: Callable[[str], None] = print,
 ) -> ReplayResult:
     """``teleop replay LOG --to mujoco|hebi``: load and check the log, connect the arm (MuJoCo: the
-    scenario's world, the arm at its q0; HEBI: :meth:`HebiBackend.connect`), replay until done or
+    scenario's world, the arm at its q0; HEBI: :meth:`HebiBackend.connect` as ``arm_config`` says, None
+    the packaged config), replay until done or
     SIGINT/SIGTERM, and write the replay's own log (``replay_<target>.mcap``) into ``out_dir``."""
     from sim.scenario import load_scenario
     from sim.world import MujocoWorld, Table
@@ -322,7 +327,7 @@ def replay_to(
 
     recording = load_recording(log, robot.limits)
     scenario = scenario if scenario is not None else load_scenario(None)
-    advance = None
+    advance, torque = None, None
     if target == "mujoco":
         world = MujocoWorld(scenario.obstacles, table=Table())
         world.reset(np.array(scenario.robot.q0))
@@ -330,7 +335,9 @@ def replay_to(
     elif target == "hebi":
         from robots.devices.hebi import HebiBackend
 
-        arm, position_command, paced = HebiBackend.connect(), True, True
+        arm_config = arm_config if arm_config is not None else load_arm_config()
+        arm, position_command, paced = HebiBackend.connect(**arm_config.connect_options()), True, True
+        torque = arm_config.settings.torque
     else:
         raise ValueError(f"unknown replay target {target!r}; use 'mujoco' or 'hebi'")
     names = {EASE_IN: "easing in to the first pose", PLAYBACK: "playing", BRAKE: "braking", HOLD: "holding"}
@@ -345,6 +352,7 @@ def replay_to(
             stop_requested=lambda: stop.requested,
             ease_scale=ease_scale,
             on_phase=lambda phase: announce(f"replay: {names[phase]}"),
+            torque=torque,
         )
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"replay_{target}.mcap"

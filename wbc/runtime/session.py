@@ -57,8 +57,7 @@ if TYPE_CHECKING:
 #: A paced run's cycle 0 starts this long after the master process is told to go (s), so both are ready.
 START_DELAY_S = 0.05
 #: The slave re-reads the arm and seeds its controller this long before cycle 0 (s), as the last thing
-#: before the loop: seeded at the start of the delay instead, cycle 0 took 15–25 % longer (median of 8
-#: runs, four times), the caches having cooled over the wait.
+#: before the loop, so the caches have no time to cool before cycle 0 (docs/performance.md).
 SEED_LEAD_S = 0.005
 #: The stream of recorded cycles in the output folder while a run lasts (log.mcap replaces it).
 RECORDING = "recording.f64"
@@ -138,13 +137,9 @@ def table_obstacle(table: Table) -> Obstacle:
 
 
 def controller_settings(scenario: Scenario) -> ControllerSettings:
-    """The scenario's retarget block, then its controller overrides, on top of the defaults."""
-    base = ControllerSettings(
-        position_scale=scenario.retarget.position_scale,
-        force_scale=scenario.retarget.force_scale,
-        rotation=tuple(tuple(row) for row in scenario.retarget.rotation),
-    )
-    return base.with_overrides(scenario.controller)
+    """The defaults with the scenario's ``retarget`` shorthands and its ``controller`` block applied;
+    ConfigurationError naming the field (a quantity set in both is an error)."""
+    return ControllerSettings().with_overrides(scenario.controller, retarget=scenario.retarget.given())
 
 
 @dataclass
@@ -246,7 +241,12 @@ def run_sim(
         master_end = UdpLink.master_end(slave_end.address, clock=clock, max_age=max_age)
         master_link = ImpairedLink(master_end, net)
         master = MasterStation(
-            touch, master_link, dt, settings.passivity, advance=touch.step, damping=settings.master_damping
+            touch,
+            master_link,
+            dt,
+            settings.force.passivity,
+            advance=touch.step,
+            damping=settings.master.damping,
         )
     else:
         cycles = 2 * n_cycles + 1000  # the slave's loop lags the master's clock by its deadline misses
@@ -255,11 +255,11 @@ def run_sim(
             waypoints,
             slave_end.address,
             dt,
-            settings.passivity,
+            settings.force.passivity,
             net,
             max_age,
             cycles,
-            damping=settings.master_damping,
+            damping=settings.master.damping,
         )
 
     recorder = Recorder(out_dir / RECORDING if out_dir is not None else None)
@@ -354,8 +354,8 @@ def run_sim(
     metrics = compute_metrics(
         signals,
         controller.limits,
-        settings.force_scale,
-        settings.rotation_matrix,
+        settings.force.scale,
+        settings.retarget.rotation_matrix,
         dt,
         controller.force.peak_force,
     )
@@ -376,6 +376,7 @@ def run_sim(
         packets_rejected=counters.rejected_total,
         packets_lost=counters.lost,
         watchdog_trips=controller.counters.watchdog_trips,
+        workspace_clamped=controller.counters.workspace_clamped,
         ik_fallbacks=controller.counters.ik_fallbacks,
         smoother_errors=controller.counters.reference_errors,
         retarget_rejections=controller.retargeter.counters.rejected,
@@ -467,13 +468,18 @@ def write_outputs(
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {"metrics": out_dir / "metrics.json", "log": out_dir / "log.mcap"}
     paths["metrics"].write_text(json.dumps(metrics, indent=2) + "\n")
-    for path in plot_run(signals, out_dir, settings.force_scale, settings.rotation_matrix, dt, metrics):
+    for path in plot_run(
+        signals, out_dir, settings.force.scale, settings.retarget.rotation_matrix, dt, metrics
+    ):
         paths[path.stem] = path
     write_log(
         paths["log"],
         signals,
         metrics
-        | {"force_scale": settings.force_scale, "rotation": settings.rotation_matrix.ravel().tolist()}
+        | {
+            "force_scale": settings.force.scale,
+            "rotation": settings.retarget.rotation_matrix.ravel().tolist(),
+        }
         | ({"scenario": scenario.to_dict()} if scenario is not None else {}),
     )
     return paths

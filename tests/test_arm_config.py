@@ -1,0 +1,164 @@
+"""The real arm's config file (wbc.runtime.arm_config): the packaged kit, a user's file laid over it,
+bad files refused in one line naming the file and the field, the CLI taking it to the HEBI lookup, and
+the workspace box it sets keeping the (simulated) arm inside."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from robots.a2085 import JOINT_NAMES
+from robots.devices.hebi import GAINS_FILE
+from robots.errors import ConfigurationError
+from sim.scenario import load_scenario
+from wbc.runtime.arm_config import load_arm_config
+from wbc.runtime.session import run_sim
+
+ENV = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+
+
+def _write(tmp_path, data, name="cell.json"):
+    path = tmp_path / name
+    path.write_text(json.dumps(data) if not isinstance(data, str) else data)
+    return path
+
+
+def test_the_packaged_config_is_the_kit_on_its_table():
+    config = load_arm_config()
+    assert config.hebi.family == "Arm" and config.hebi.names == JOINT_NAMES
+    assert config.gains_file == GAINS_FILE and GAINS_FILE.is_file()
+    assert [o.name for o in config.obstacles] == ["table"] and config.obstacles[0].pos[2] < 0
+    retarget = config.settings.retarget
+    assert retarget.workspace_min is not None and np.all(
+        np.less(retarget.workspace_min, retarget.workspace_max)
+    )
+    # The modules' effort loops hide rotor inertia and gearbox friction: the plant terms are off.
+    assert (
+        config.settings.torque.armature == (0.0,) * 6
+        and config.settings.torque.viscous_friction == (0.0,) * 6
+    )
+    options = config.connect_options()
+    assert options["names"] == list(JOINT_NAMES) and options["gains_file"] == GAINS_FILE
+
+
+def test_a_users_file_is_laid_over_the_packaged_one_object_by_object(tmp_path):
+    path = _write(
+        tmp_path,
+        {
+            "hebi": {"family": "Cell7", "lookup_wait_s": 0.5, "gains": None},
+            "obstacles": [],
+            "controller": {"force": {"scale": 0.05}, "torque": {"kp": [1, 1, 1, 1, 1, 1]}},
+        },
+    )
+    config = load_arm_config(path)
+    assert (config.hebi.family, config.hebi.lookup_wait_s, config.hebi.timeout_ms) == ("Cell7", 0.5, 500)
+    assert config.gains_file is None and config.obstacles == ()
+    torque = config.settings.torque
+    assert config.settings.force.scale == 0.05 and torque.kp == (1.0,) * 6
+    assert torque.armature == (0.0,) * 6  # the packaged torque block is kept where not overridden
+    assert config.settings.retarget.workspace_max == load_arm_config().settings.retarget.workspace_max
+    gains = tmp_path / "my_gains.xml"
+    gains.write_text(GAINS_FILE.read_text())
+    assert load_arm_config(_write(tmp_path, {"hebi": {"gains": "my_gains.xml"}})).gains_file == gains
+
+
+@pytest.mark.parametrize(
+    ("data", "match"),
+    [
+        ("{not json", r"not valid JSON"),
+        ([1, 2], r"the config must be an object"),
+        ({"hebbi": {}}, r"unknown key hebbi \(allowed: hebi, workspace, obstacles, controller\)"),
+        ({"hebi": {"timeout_ms": 0.5}}, r"hebi\.timeout_ms must be an integer, got 0\.5"),
+        ({"hebi": {"names": ["J1", "J2"]}}, r"hebi\.names must be 6 non-empty module names"),
+        ({"hebi": {"family": ""}}, r"hebi\.family must be a non-empty string"),
+        ({"hebi": {"feedback_hz": 0}}, r"hebi\.feedback_hz must be > 0"),
+        ({"hebi": {"famly": "Arm"}}, r"hebi\.famly is not a setting"),
+        ({"hebi": {"gains": "missing.xml"}}, r"hebi\.gains file .*missing\.xml does not exist"),
+        (
+            {"obstacles": [{"name": "b", "type": "box", "pos": [0, 0, 0], "size": [1, -1, 1]}]},
+            r"obstacles\[0\]\.size",
+        ),
+        ({"workspace": [0, 0, 0]}, r"workspace must be an object with min and max"),
+        ({"workspace": {"min": [0, 0, 0], "mx": [1, 1, 1]}}, r"workspace must be an object with min and max"),
+        ({"workspace": {"min": [0, 0, 0], "max": [1, 1, -1]}}, r"workspace_min must be below workspace_max"),
+        (
+            {"controller": {"retarget": {"workspace_min": [0, 0, 0], "workspace_max": [1, 1, 1]}}},
+            r"the workspace is given twice",
+        ),
+        ({"controller": {"force": {"scale": -1}}}, r"controller\.force\.scale must be > 0"),
+    ],
+)
+def test_a_bad_file_is_one_line_naming_the_file_and_the_field(tmp_path, data, match):
+    path = _write(tmp_path, data)
+    with pytest.raises(ConfigurationError, match=match) as refused:
+        load_arm_config(path)
+    message = str(refused.value)
+    assert message.startswith(f"{path}: ") and "\n" not in message
+
+
+def test_a_missing_file_is_named(tmp_path):
+    with pytest.raises(ConfigurationError, match=r"arm config file .*nope\.json does not exist"):
+        load_arm_config(tmp_path / "nope.json")
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def _slave(*arguments: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "wbc.cli", "slave", "--listen", f"127.0.0.1:{_free_port()}", *arguments],
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_the_slave_takes_the_config_to_the_hebi_lookup(tmp_path):
+    """With no modules on the network, the lookup the config asks for fails in one line naming the
+    config's family and names (exit 1, a device that is not there); a bad file fails before (exit 2)."""
+    path = _write(tmp_path, {"hebi": {"family": "Cell7", "lookup_wait_s": 0.2, "timeout_ms": 200}})
+    done = _slave("--backend", "hebi", "--config", str(path), "--duration", "1")
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 1, done.stderr
+    assert len(lines) == 1 and lines[0].startswith("teleop: error: no HEBI group with family 'Cell7'")
+    assert "J1_base" in lines[0] and "0.2 s" in lines[0] and "200 ms" in lines[0]
+    bad = _write(tmp_path, {"hebi": {"timeout_ms": "fast"}}, "bad.json")
+    done = _slave("--backend", "hebi", "--config", str(bad))
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        f"teleop: error: {bad}: hebi.timeout_ms must be an integer, got 'fast'"
+    ]
+
+
+@pytest.mark.parametrize(
+    ("arguments", "match"),
+    [
+        (("--backend", "hebi", "--scenario", "x.json"), "reads the real cell from --config"),
+        (("--backend", "mujoco", "--config", "x.json"), "use it with --backend hebi"),
+    ],
+)
+def test_a_scenario_is_not_a_cell_and_a_cell_is_not_a_simulation(arguments, match):
+    done = _slave(*arguments)
+    assert done.returncode == 2 and match in done.stderr and len(done.stderr.strip().splitlines()) == 1
+
+
+def test_the_workspace_box_keeps_the_arm_inside_while_the_operator_reaches_past_it():
+    """The default demo reaches x = 0.59 m; with the box's x ≤ 0.56 m the tool stays inside (within the
+    tracking error) while the unclamped target goes on past it."""
+    scenario = load_scenario()
+    data = scenario.to_dict()
+    data["controller"] = {"retarget": {"workspace_min": [0.3, -0.4, 0.0], "workspace_max": [0.56, 0.4, 0.5]}}
+    run = run_sim(type(scenario).from_dict(data), None, fast=True, progress=False)
+    assert run.signals["target_pos"][:, 0].max() > 0.58
+    assert run.signals["ee_pos"][:, 0].max() < 0.56 + 0.002
+    assert run.metrics["workspace_clamped"] > 0 and run.metrics["ik_fallbacks"] == 0

@@ -1,0 +1,169 @@
+"""The controller's settings tree: one default per quantity, every field reachable from data (nested or
+by the flat keys of older scenarios), bounds and typos refused in one line naming the field."""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from retarget.haptics import ForceRenderer
+from robots.errors import ConfigurationError
+from sim.scenario import Scenario, load_scenario
+from wbc.control.contact_guard import ContactGuard
+from wbc.control.settings import FLAT_KEYS, MAX_WATCHDOG_S, ControllerSettings
+from wbc.control.torque import TorqueSettings
+from wbc.runtime.master_station import MasterStation
+from wbc.runtime.session import controller_settings
+
+
+def _changed(value):
+    """A valid value of the same kind that differs from ``value``."""
+    if isinstance(value, bool):
+        return not value
+    if isinstance(value, float):
+        return value / 2
+    if isinstance(value, str):
+        return {"full": "position"}.get(value, value)
+    if isinstance(value, tuple):  # the rotation: a quarter turn about z
+        return [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    raise AssertionError(f"no changed value for {value!r}")
+
+
+@pytest.mark.parametrize("flat", sorted(FLAT_KEYS))
+def test_every_flat_key_of_old_scenarios_sets_its_field_in_the_tree(flat):
+    block, name = FLAT_KEYS[flat]
+    default = getattr(getattr(ControllerSettings(), block), name)
+    value = _changed(default)
+    via_flat = ControllerSettings.from_dict({flat: value})
+    via_tree = ControllerSettings.from_dict({block: {name: value}})
+    assert via_flat == via_tree
+    if flat != "ik_backend":  # "native" is the one value
+        assert via_flat != ControllerSettings()
+
+
+def test_the_tree_round_trips_through_json_and_reaches_every_field():
+    settings = ControllerSettings()
+    data = json.loads(json.dumps(settings.to_dict()))
+    assert ControllerSettings.from_dict(data) == settings
+    # Every leaf is settable from data: change each one alone and see it land.
+    for block, fields in data.items():
+        if not isinstance(fields, dict):
+            continue  # dt
+        for name, value in fields.items():
+            if value is None or (block, name) == ("ik", "backend"):
+                continue  # the optional workspace box (below) and the one-valued backend
+            if isinstance(value, list):
+                changed = _changed(()) if isinstance(value[0], list) else [v / 2 + 0.1 for v in value]
+            else:
+                changed = _changed(value)
+            assert ControllerSettings.from_dict({block: {name: changed}}) != settings, f"{block}.{name}"
+    box = ControllerSettings.from_dict(
+        {"retarget": {"workspace_min": [0, -1, 0], "workspace_max": [1, 1, 1]}}
+    )
+    assert box.retarget.workspace_max == (1.0, 1.0, 1.0)
+    gains = ControllerSettings.from_dict({"torque": {"kp": [1, 2, 3, 4, 5, 6], "integral_limit": [1.0] * 6}})
+    assert gains.torque.kp == (1.0, 2.0, 3.0, 4.0, 5.0, 6.0) and gains.torque.integral_limit == (1.0,) * 6
+
+
+def test_one_default_per_quantity_the_stages_take_the_trees_defaults():
+    """The stages' own keyword defaults are the tree's (they are the same constants), so a stage built
+    without settings behaves as the controller built with the defaults."""
+    settings = ControllerSettings()
+    assert ForceRenderer().force_scale == settings.force.scale == 0.1
+    guard = inspect.signature(ContactGuard).parameters
+    contact = settings.contact
+    assert (guard["touch_speed"].default, guard["stiffness"].default, guard["max_penetration"].default) == (
+        contact.touch_speed,
+        contact.stiffness,
+        contact.max_penetration_m,
+    )
+    assert inspect.signature(MasterStation).parameters["damping"].default == settings.master.damping
+    assert settings.torque == TorqueSettings()
+    # The packaged scenario's explicit retarget block says what the tree's defaults say.
+    explicit = controller_settings(load_scenario())
+    bare = controller_settings(Scenario.from_dict({}))
+    assert (
+        (explicit.retarget, explicit.force)
+        == (bare.retarget, bare.force)
+        == (settings.retarget, settings.force)
+    )
+
+
+@pytest.mark.parametrize(
+    ("data", "match"),
+    [
+        ({"watchdog_s": 0.051}, r"^controller\.watchdog\.timeout_s must be ≤ 0\.05 s \(50 ms\), got 0\.051$"),
+        ({"watchdog": {"timeout_s": 0.0}}, r"^controller\.watchdog\.timeout_s must be > 0"),
+        ({"watchdog_s": "1"}, r"^controller\.watchdog\.timeout_s must be a finite number, got '1'$"),
+        ({"dt": 1e-9}, r"^controller\.dt must be within \[0\.0001, 0\.05\] s"),
+        ({"force": {"scal": 0.2}}, r"^controller\.force\.scal is not a setting; known: bandwidth_hz, "),
+        ({"forse": {"scale": 0.2}}, r"^controller\.forse is not a setting"),
+        ({"force": 0.2}, r"^controller\.force must be an object"),
+        ({"force_scale": 0.2, "force": {"scale": 0.3}}, r"given twice, as controller\.force_scale and as "),
+        ({"force": {"scale": -0.1}}, r"^controller\.force\.scale must be > 0"),
+        ({"ik": {"pose_gain": 1.5}}, r"^controller\.ik\.pose_gain must be in \(0, 1\]"),
+        ({"ik": {"self_collision": 1}}, r"^controller\.ik\.self_collision must be true or false"),
+        ({"torque": {"kp": [1, 2]}}, r"^controller\.torque\.kp has 2 values, the arm has 6 joints$"),
+        ({"torque": {"kd": [-1] * 6}}, r"^controller\.torque\.kd must be finite and ≥ 0"),
+        (
+            {"retarget": {"rotation": [[2, 0, 0], [0, 1, 0], [0, 0, 1]]}},
+            r"rotation must be a proper rotation",
+        ),
+        ({"retarget": {"workspace_min": [0, 0, 0]}}, r"give both workspace_min and workspace_max"),
+        (
+            {"retarget": {"workspace_min": [0, 0, 0], "workspace_max": [1, -1, 1]}},
+            r"workspace_min must be below workspace_max on every axis",
+        ),
+        ([1], r"^controller must be an object of settings"),
+    ],
+)
+def test_bad_settings_are_one_line_naming_the_field(data, match):
+    with pytest.raises(ConfigurationError, match=match) as refused:
+        ControllerSettings.from_dict(data)
+    assert "\n" not in str(refused.value)
+
+
+def test_the_bounds_themselves_are_accepted():
+    settings = ControllerSettings.from_dict({"watchdog_s": MAX_WATCHDOG_S, "dt": 0.05})
+    assert settings.watchdog.timeout_s == MAX_WATCHDOG_S and settings.dt == 0.05
+    assert ControllerSettings.from_dict({"dt": 1e-4}).dt == 1e-4
+
+
+def test_a_quantity_in_the_retarget_block_and_the_tree_is_refused():
+    scenario = Scenario.from_dict({"retarget": {"force_scale": 0.1}, "controller": {"force": {"scale": 0.2}}})
+    with pytest.raises(ConfigurationError, match=r"given twice, as retarget\.force_scale and as controller"):
+        controller_settings(scenario)
+
+
+def test_settings_are_frozen_values():
+    settings = ControllerSettings()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        settings.force.scale = 1.0  # type: ignore[misc]
+    assert np.array_equal(settings.retarget.rotation_matrix, np.array(settings.retarget.rotation))
+
+
+def test_the_command_line_names_the_file_and_the_setting_in_one_line(tmp_path):
+    """A scenario whose controller block is wrong stops before anything runs: one line naming the file
+    and the field, exit 2."""
+    path = tmp_path / "typo.json"
+    path.write_text(json.dumps({"duration": 0.1, "controller": {"watchdog": {"timeout": 0.01}}}))
+    done = subprocess.run(
+        [sys.executable, "-m", "wbc.cli", "sim", "--scenario", str(path), "--fast", "--out", str(tmp_path)],
+        env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(
+        f"teleop: error: {path}: controller.watchdog.timeout is not"
+    )
+    assert not (tmp_path / "metrics.json").exists()

@@ -1,0 +1,182 @@
+"""The real arm's config file: what ``teleop slave --backend hebi`` needs and a simulation scenario does
+not hold — the modules' family and names, their gains, the cell's obstacles and workspace, and the
+controller settings for this arm. One JSON file, after ``hebi.arm``'s single config file::
+
+    {"hebi": {"family": "Arm",                                   # the modules' family
+              "names": ["J1_base", "J2_shoulder", "J3_elbow", "J4_wrist1", "J5_wrist2", "J6_wrist3"],
+              "gains": "packaged",             # the kit's gains file; a path (relative to this file);
+                                               # or null: leave the modules' gains as they are
+              "lookup_wait_s": 2.0, "timeout_ms": 500,           # discovery, then the group request
+              "feedback_hz": 1000.0, "command_lifetime_ms": 100, "feedback_timeout_s": 0.25},
+     "workspace": {"min": [0.10, -0.60, 0.02], "max": [0.80, 0.60, 0.70]},   # m, robot base frame
+     "obstacles": [{"name": "table", "type": "box", "pos": [0.3, 0.0, -0.01],
+                    "size": [1.2, 1.0, 0.02]}],               # the scenario format, real cell
+     "controller": {}}                                          # the settings tree (wbc.control.settings)
+
+Every block and key is optional: the file is laid over the packaged one (:data:`PACKAGED`: the kit on
+its table, the workspace above, the torque layer's plant terms off — the modules' own effort loops
+hide rotor inertia and gearbox friction), object by object, and what neither sets takes the driver's
+or the settings' default. The workspace
+clamps the tool target (``controller.retarget.workspace_min``/``max``): the operator can reach past
+it, the arm stays inside. Errors are ConfigurationErrors naming the file and the field, e.g.
+``cell.json: hebi.timeout_ms must be an integer, got 0.5``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from robots.a2085 import FAMILY, JOINT_NAMES
+from robots.devices.hebi import (
+    DEFAULT_COMMAND_LIFETIME_MS,
+    DEFAULT_FEEDBACK_HZ,
+    DEFAULT_FEEDBACK_TIMEOUT_S,
+    DEFAULT_LOOKUP_WAIT_S,
+    DEFAULT_TIMEOUT_MS,
+    GAINS_FILE,
+)
+from robots.errors import ConfigurationError
+from robots.obstacles import Obstacle
+from sim.scenario import parse_obstacles
+from wbc.control.settings import ControllerSettings, apply_overrides
+
+#: The packaged config (the A-2085-06 kit on its table).
+PACKAGED = "a2085_arm.json"
+BLOCKS = ("hebi", "workspace", "obstacles", "controller")
+
+
+@dataclass(frozen=True)
+class HebiSettings:
+    """How to find and drive the modules (:meth:`robots.devices.hebi.HebiBackend.connect`).
+    ``gains``: "packaged" (the kit's file), a path, or None (the modules keep theirs)."""
+
+    family: str = FAMILY
+    names: tuple[str, ...] = JOINT_NAMES
+    gains: str | None = "packaged"
+    lookup_wait_s: float = DEFAULT_LOOKUP_WAIT_S
+    timeout_ms: int = DEFAULT_TIMEOUT_MS
+    feedback_hz: float = DEFAULT_FEEDBACK_HZ
+    command_lifetime_ms: int = DEFAULT_COMMAND_LIFETIME_MS
+    feedback_timeout_s: float = DEFAULT_FEEDBACK_TIMEOUT_S
+
+    def __post_init__(self) -> None:
+        if not self.family:
+            raise ConfigurationError("hebi.family must be a non-empty string")
+        if len(self.names) != len(JOINT_NAMES) or not all(self.names):
+            raise ConfigurationError(
+                f"hebi.names must be {len(JOINT_NAMES)} non-empty module names, got {list(self.names)}"
+            )
+        for name in ("lookup_wait_s", "command_lifetime_ms"):
+            if getattr(self, name) < 0:
+                raise ConfigurationError(f"hebi.{name} must be ≥ 0, got {getattr(self, name)}")
+        for name in ("timeout_ms", "feedback_hz", "feedback_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ConfigurationError(f"hebi.{name} must be > 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class ArmConfig:
+    """One parsed config file: the modules, the cell (obstacles, in the robot base frame) and the
+    controller settings with the workspace applied. ``source`` names the file in messages."""
+
+    hebi: HebiSettings = field(default_factory=HebiSettings)
+    obstacles: tuple[Obstacle, ...] = ()
+    settings: ControllerSettings = field(default_factory=ControllerSettings)
+    gains_file: Path | None = GAINS_FILE
+    source: str = PACKAGED
+
+    def connect_options(self) -> dict[str, Any]:
+        """The keyword arguments of ``HebiBackend.connect`` this config asks for."""
+        h = self.hebi
+        return {
+            "family": h.family,
+            "names": list(h.names),
+            "lookup_wait_s": h.lookup_wait_s,
+            "timeout_ms": h.timeout_ms,
+            "feedback_hz": h.feedback_hz,
+            "command_lifetime_ms": h.command_lifetime_ms,
+            "gains_file": self.gains_file,
+            "feedback_timeout_s": h.feedback_timeout_s,
+        }
+
+
+def load_arm_config(path: str | Path | None = None) -> ArmConfig:
+    """Parse a config file over the packaged one (None: the packaged one alone); ConfigurationError
+    naming the file and the field."""
+    packaged = json.loads(resources.files("robots").joinpath("data", PACKAGED).read_text(encoding="utf-8"))
+    if path is None:
+        return _parse(packaged, packaged_data=None, source=f"packaged {PACKAGED}", folder=None)
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigurationError(f"arm config file {path} does not exist")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ConfigurationError(f"{path}: not valid JSON: {exc}") from None
+    return _parse(data, packaged_data=packaged, source=str(path), folder=path.parent)
+
+
+def _parse(data: Any, packaged_data: dict | None, source: str, folder: Path | None) -> ArmConfig:
+    try:
+        if not isinstance(data, dict):
+            raise ConfigurationError(f"the config must be an object, got {type(data).__name__}")
+        unknown = sorted(set(data) - set(BLOCKS))
+        if unknown:
+            raise ConfigurationError(f"unknown key {', '.join(unknown)} (allowed: {', '.join(BLOCKS)})")
+        merged = _merge(packaged_data or {}, data)
+        hebi = merged.get("hebi", {})
+        if not isinstance(hebi, dict):
+            raise ConfigurationError(f"hebi must be an object, got {type(hebi).__name__}")
+        settings = apply_overrides(HebiSettings(), hebi, "hebi")
+        controller = merged.get("controller", {})
+        if not isinstance(controller, dict):
+            raise ConfigurationError(
+                f"controller must be an object of settings, got {type(controller).__name__}"
+            )
+        return ArmConfig(
+            hebi=settings,
+            obstacles=parse_obstacles(merged.get("obstacles", [])),
+            settings=_controller(controller, merged.get("workspace")),
+            gains_file=_gains(settings.gains, folder),
+            source=source,
+        )
+    except ConfigurationError as exc:
+        raise ConfigurationError(f"{source}: {exc}") from None
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` on ``base``, objects merged key by key (lists and values replaced)."""
+    merged = dict(base)
+    for key, value in over.items():
+        both = isinstance(value, dict) and isinstance(base.get(key), dict)
+        merged[key] = _merge(base[key], value) if both else value
+    return merged
+
+
+def _controller(controller: dict[str, Any], workspace: Any) -> ControllerSettings:
+    """The controller settings with the workspace box as ``retarget.workspace_min``/``max``."""
+    if workspace is None:
+        return ControllerSettings.from_dict(controller)
+    if not isinstance(workspace, dict) or set(workspace) != {"min", "max"}:
+        raise ConfigurationError(f"workspace must be an object with min and max (m), got {workspace!r}")
+    retarget = controller.get("retarget", {})
+    if isinstance(retarget, dict) and {"workspace_min", "workspace_max"} & set(retarget):
+        raise ConfigurationError("the workspace is given twice, as workspace and as controller.retarget")
+    box = {"workspace_min": workspace["min"], "workspace_max": workspace["max"]}
+    merged = {**controller, "retarget": {**retarget, **box} if isinstance(retarget, dict) else retarget}
+    return ControllerSettings.from_dict(merged)
+
+
+def _gains(gains: str | None, folder: Path | None) -> Path | None:
+    if gains is None:
+        return None
+    if gains == "packaged":
+        return GAINS_FILE
+    path = Path(gains) if folder is None else folder / gains
+    if not path.is_file():
+        raise ConfigurationError(f"hebi.gains file {path} does not exist")
+    return path
