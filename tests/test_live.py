@@ -213,8 +213,9 @@ def test_without_rerun_the_command_says_so_in_one_line(tmp_path):
         text=True,
         timeout=120,
     )
-    assert done.returncode == 2
+    assert done.returncode == 1  # a part missing at run time, not bad input
     assert done.stderr.count("\n") == 1 and "pip install wbc-teleop[live]" in done.stderr, done.stderr
+    assert done.stderr.startswith("teleop: error: live view: ")
     assert "simulated teleoperation session" not in done.stdout
 
 

@@ -224,7 +224,8 @@ def test_replay_to_hebi_without_modules_says_so_in_one_line(recorded):
         text=True,
         timeout=120,
     )
-    assert done.returncode == 2
-    assert done.stderr.count("\n") == 1 and "no HEBI group with family 'Arm'" in done.stderr
+    assert done.returncode == 1  # a device missing at run time
+    assert done.stderr.count("\n") == 1
+    assert done.stderr.startswith("teleop: error: no HEBI group with family 'Arm'")
     assert "Traceback" not in done.stderr
     assert "replay:" not in done.stdout and "replayed" not in done.stdout  # nothing connected, nothing played

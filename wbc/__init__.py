@@ -75,6 +75,9 @@ _EXPORTS = {
     "MasterStation": "wbc.runtime.master_station",
     "run_master": "wbc.runtime.remote",
     "run_slave": "wbc.runtime.remote",
+    "ArmConfig": "wbc.runtime.arm_config",
+    "load_arm_config": "wbc.runtime.arm_config",
+    "park": "wbc.runtime.park",
     "RateKeeper": "wbc.runtime.pacing",
     "UdpLink": "wbc.link.udp",
     # backends and devices

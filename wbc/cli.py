@@ -135,25 +135,19 @@ def _live(args: argparse.Namespace, out: Path | None) -> LiveOptions | None:
 
 
 def _sim(args: argparse.Namespace) -> int:
-    from wbc.record.live import LiveViewError
     from wbc.runtime.session import run_sim
 
     out = args.out
-    dataset = dataset_request(args)
-    try:
-        run = run_sim(
-            _scenario(args),
-            out,
-            fast=args.fast,
-            viewer=args.viewer,
-            video=args.video,
-            progress=not args.quiet,
-            dataset=dataset,
-            live=_live(args, out),
-        )
-    except LiveViewError as error:
-        print(f"teleop sim: live view: {error}", file=sys.stderr)
-        return 2
+    run = run_sim(
+        _scenario(args),
+        out,
+        fast=args.fast,
+        viewer=args.viewer,
+        video=args.video,
+        progress=not args.quiet,
+        dataset=dataset_request(args),
+        live=_live(args, out),
+    )
     if getattr(args, "live", False) and out is not None:
         run.paths["live"] = out / "live.rrd"
     mode = "unpaced" if args.fast else "paced in real time at 1 kHz"
@@ -195,7 +189,6 @@ def _master(args: argparse.Namespace) -> int:
 
 
 def _slave(args: argparse.Namespace) -> int:
-    from wbc.record.live import LiveViewError
     from wbc.runtime.remote import run_slave
 
     key, link = _link(args, master=False)
@@ -210,23 +203,19 @@ def _slave(args: argparse.Namespace) -> int:
         from wbc.runtime.arm_config import load_arm_config
 
         arm_config = load_arm_config(args.config)
-    try:
-        metrics = run_slave(
-            _scenario(args),
-            link.address,
-            args.backend,
-            key,
-            args.out,
-            args.duration,
-            args.remote,
-            link=link,
-            dataset=dataset_request(args),
-            live=_live(args, args.out),
-            arm_config=arm_config,
-        )
-    except LiveViewError as error:
-        print(f"teleop slave: live view: {error}", file=sys.stderr)
-        return 2
+    metrics = run_slave(
+        _scenario(args),
+        link.address,
+        args.backend,
+        key,
+        args.out,
+        args.duration,
+        args.remote,
+        link=link,
+        dataset=dataset_request(args),
+        live=_live(args, args.out),
+        arm_config=arm_config,
+    )
     print(json.dumps(metrics, indent=2))
     if args.out is not None:
         print(f"metrics: {args.out / 'metrics.json'}")
@@ -252,7 +241,7 @@ def _bench(args: argparse.Namespace) -> int:
 def _replay_to(args: argparse.Namespace) -> int:
     """``teleop replay LOG --to mujoco|hebi``: play the log's joint references on an arm."""
     from robots.model import load_robot
-    from wbc.runtime.replay import RecordingError, replay_to
+    from wbc.runtime.replay import replay_to
 
     out = args.out if args.out is not None else args.log.parent / "replay"
     scenario = _scenario(args) if args.scenario is not None else None
@@ -261,23 +250,16 @@ def _replay_to(args: argparse.Namespace) -> int:
         from wbc.runtime.arm_config import load_arm_config
 
         arm_config = load_arm_config(args.config)
-    try:
-        result = replay_to(
-            args.log,
-            args.to,
-            out,
-            load_robot(),
-            paced=not args.fast,
-            ease_scale=args.ease_scale,
-            scenario=scenario,
-            arm_config=arm_config,
-        )
-    except (RecordingError, ImportError) as error:
-        print(f"teleop replay: {error}", file=sys.stderr)
-        return 2
-    except RuntimeError as error:  # HebiUnavailableError and the HEBI feedback errors
-        print(f"teleop replay: {str(error).splitlines()[0]}", file=sys.stderr)
-        return 2
+    result = replay_to(
+        args.log,
+        args.to,
+        out,
+        load_robot(),
+        paced=not args.fast,
+        ease_scale=args.ease_scale,
+        scenario=scenario,
+        arm_config=arm_config,
+    )
     m = result.metrics
     how = "stopped by signal" if m["stopped_by_signal"] else "recording done"
     print(

@@ -66,12 +66,16 @@ class HebiFeedbackLostError(DeviceUnavailableError):
     """No feedback has arrived from the modules for longer than the feedback timeout."""
 
 
+class HebiMissingError(DeviceUnavailableError, ImportError):
+    """hebi-py is not installed (an ImportError too, for code that checks for one)."""
+
+
 def import_hebi() -> ModuleType:
-    """The ``hebi`` module, or ImportError telling how to install it."""
+    """The ``hebi`` module, or HebiMissingError telling how to install it."""
     try:
         import hebi
     except ImportError as exc:
-        raise ImportError(
+        raise HebiMissingError(
             "the HEBI backend needs hebi-py; install it with `pip install wbc-teleop[hebi]`"
         ) from exc
     return hebi

@@ -69,7 +69,11 @@ APPLICATION_ID = "wbc_teleop"
 
 
 class LiveViewError(DeviceUnavailableError):
-    """The live view could not start (rerun-sdk missing, a port refused, the child failed)."""
+    """The live view could not start (rerun-sdk missing, a port refused, the child failed); its
+    message begins ``live view:``."""
+
+    def __str__(self) -> str:
+        return f"live view: {super().__str__()}"
 
 
 @dataclass(frozen=True)
@@ -244,7 +248,7 @@ class LiveStream:
             self.report = self._expect("done", START_TIMEOUT_S)
             self._process.wait(timeout=10.0)
         except LiveViewError as error:
-            print(f"live view: {error}", file=sys.stderr)
+            print(error, file=sys.stderr)
         finally:
             self._cleanup()
         return self.report
