@@ -2,7 +2,7 @@
 torque law), ``wbc.link._packet_kernel`` (the link's codec) and ``retarget._retarget_kernel`` (the
 sample gate and the pose map) — against the C++ headers and libraries that the Pinocchio, coal,
 proxsuite and Eigen wheels install under their cmeel prefix.
-``robots._mat3_kernel`` binds ``robots/mat3.hpp`` as it is, for tests/test_mat3.py.
+``robots.numerics._mat3_kernel`` binds ``robots/numerics/mat3.hpp`` as it is, for tests/test_mat3.py.
 
 Everything else about the package is in pyproject.toml. Build with the runtime wheels installed (the
 Makefile runs ``pip install --no-build-isolation``) so that the kernels link the very libraries Python
@@ -59,9 +59,9 @@ setup(
             "wbc.ik._ik_kernel", ["pinocchio_default", "pinocchio_collision", "coal", "boost_serialization"]
         ),
         kernel("wbc.control._torque_kernel", ["pinocchio_default", "boost_serialization"]),
-        kernel("wbc.link._packet_kernel", [], headers=("robots/mat3.hpp",)),
-        kernel("retarget._retarget_kernel", [], headers=("robots/mat3.hpp",)),
-        kernel("robots._mat3_kernel", [], headers=("robots/mat3.hpp",)),
+        kernel("wbc.link._packet_kernel", [], headers=("robots/numerics/mat3.hpp",)),
+        kernel("retarget._retarget_kernel", [], headers=("robots/numerics/mat3.hpp",)),
+        kernel("robots.numerics._mat3_kernel", [], headers=("robots/numerics/mat3.hpp",)),
     ],
     cmdclass={"build_ext": build_ext},
 )

@@ -21,7 +21,7 @@ from retarget.joint_retargeter import JointRetargeter, JointTarget
 from retarget.passivity import PassivityController, PassivityCounters
 from retarget.pose_retargeter import Pose, PoseRetargeter, PoseTarget
 from retarget.sample_gate import Rejection, SampleCounters, SampleGate
-from robots.rotations import rotation_defect
+from robots.numerics.rotations import rotation_defect
 
 __all__ = [
     "DEFAULT_POSITION_SCALE",

@@ -11,7 +11,7 @@
 #include <cmath>
 #include <string>
 
-#include "robots/mat3.hpp"
+#include "robots/numerics/mat3.hpp"
 
 namespace py = pybind11;
 

@@ -27,8 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robots.mat3 import Mat3
-from robots.rotations import ROTATION_TOLERANCE, rotation_defect
+from robots.numerics.mat3 import Mat3
+from robots.numerics.rotations import ROTATION_TOLERANCE, rotation_defect
 
 #: Touch base frame → robot base frame for an operator standing behind the robot (see module doc).
 OPERATOR_BEHIND_ROBOT = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -58,7 +58,7 @@ class FrameAlignment:
     rotation: np.ndarray = field(default_factory=OPERATOR_BEHIND_ROBOT.copy)
     position_scale: float = DEFAULT_POSITION_SCALE
     orientation_mode: OrientationMode = OrientationMode.FULL
-    #: R_rm's entries row-major as floats (see :mod:`robots.mat3`), for the per-cycle maps.
+    #: R_rm's entries row-major as floats (see :mod:`robots.numerics.mat3`), for the per-cycle maps.
     rotation_entries: Mat3 = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:

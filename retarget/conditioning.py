@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robots import quaternion
+from robots.numerics import quaternion
 
 #: How fast δ̂, the smallest transit time, may grow when no packet is as fast any more (s per s).
 OFFSET_CREEP = 1e-3

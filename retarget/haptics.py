@@ -57,8 +57,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from retarget.alignment import FrameAlignment
-from robots import mat3
 from robots.interfaces import BUTTON_AUX
+from robots.numerics import mat3
 from robots.touch import MAX_CONTINUOUS_FORCE, MAX_FORCE, TouchModel
 
 #: Master N per slave N (module docstring, "Scale").

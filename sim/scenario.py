@@ -51,8 +51,8 @@ import numpy as np
 
 from robots import a2085
 from robots.errors import ConfigurationError
+from robots.numerics.rotations import ROTATION_TOLERANCE, rotation_defect
 from robots.obstacles import Obstacle
-from robots.rotations import ROTATION_TOLERANCE, rotation_defect
 from sim.touch_sim import Waypoint
 
 #: The packaged default scenario.

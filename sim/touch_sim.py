@@ -44,10 +44,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robots import quaternion
-from robots.finite import all_finite
 from robots.interfaces import MasterSample
-from robots.mat3 import Vec3
+from robots.numerics import quaternion
+from robots.numerics.finite import all_finite
+from robots.numerics.mat3 import Vec3
 from robots.touch import MAX_FORCE, REPORTED_ORIGIN, SERVO_RATE, TouchModel
 
 #: Apparent mass at the stylus tip (kg), datasheet ≈ 45 g.

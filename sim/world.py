@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from robots import a2085, mat3
+from robots import a2085
 from robots.errors import ConfigurationError
 from robots.interfaces import ArmCommand, ArmState
 from robots.mujoco_model import (
@@ -55,6 +55,7 @@ from robots.mujoco_model import (
     TORQUE_SENSOR,
     arm_spec,
 )
+from robots.numerics import mat3
 from robots.obstacles import Obstacle
 
 CONTACT_SOLREF = (0.005, 1.0)

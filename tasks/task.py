@@ -32,7 +32,7 @@ import numpy as np
 import pinocchio as pin
 
 from robots.configuration import Configuration
-from robots.rotations import rotation_defect
+from robots.numerics.rotations import rotation_defect
 
 
 def check_cost(cost: float | np.ndarray, dim: int, name: str) -> np.ndarray:

@@ -1,6 +1,7 @@
-"""One set of 3×3 operations: robots/mat3.hpp (through robots/_mat3_kernel.cpp, bound as it is) gives the
-same floats as robots/mat3.py and robots.rotations.rotation_defect, bit for bit, wherever both sides have
-an operation, on random inputs of every scale; its own operations agree with numpy."""
+"""One set of 3×3 operations: robots/numerics/mat3.hpp (through robots/numerics/_mat3_kernel.cpp,
+bound as it is) gives the same floats as robots/numerics/mat3.py and
+robots.numerics.rotations.rotation_defect, bit for bit, wherever both sides have an operation, on
+random inputs of every scale; its own operations agree with numpy."""
 
 from __future__ import annotations
 
@@ -9,8 +10,8 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from robots import _mat3_kernel, mat3
-from robots.rotations import rotation_defect
+from robots.numerics import _mat3_kernel, mat3
+from robots.numerics.rotations import rotation_defect
 
 RNG = np.random.default_rng(2085)
 

@@ -9,10 +9,10 @@ import time
 import pytest
 
 from wbc.bench.machine_floor import calibrate_float_work, float_work, run_floor
-from wbc.runtime.loop import LoopResult, Schedule, run_loop
-from wbc.runtime.pacing import RateKeeper
-from wbc.runtime.steal import steal_seconds
-from wbc.runtime.stop import StopRequest
+from wbc.timing.loop import LoopResult, Schedule, run_loop
+from wbc.timing.pacing import RateKeeper
+from wbc.timing.steal import steal_seconds
+from wbc.timing.stop import StopRequest
 
 
 class ScriptedClock:

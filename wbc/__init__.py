@@ -78,7 +78,7 @@ _EXPORTS = {
     "ArmConfig": "wbc.runtime.arm_config",
     "load_arm_config": "wbc.runtime.arm_config",
     "park": "wbc.runtime.park",
-    "RateKeeper": "wbc.runtime.pacing",
+    "RateKeeper": "wbc.timing.pacing",
     "UdpLink": "wbc.link.udp",
     # backends and devices
     "MujocoWorld": "sim.world",

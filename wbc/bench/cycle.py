@@ -22,7 +22,7 @@ from sim.scenario import load_scenario
 from wbc.bench.machine_floor import FLOOR_KINDS, run_floor
 from wbc.control.controller import STAGES
 from wbc.runtime.session import run_sim
-from wbc.runtime.steal import steal_seconds, steal_since
+from wbc.timing.steal import steal_seconds, steal_since
 
 
 def _row(name: str, values: np.ndarray) -> dict[str, float | str]:

@@ -30,7 +30,7 @@ from wbc.bench.machine_floor import FLOOR_KINDS, run_floor
 from wbc.record.live import LIVE_SIGNALS, LiveScene, LiveStream
 from wbc.runtime.live import LiveOptions
 from wbc.runtime.session import run_sim
-from wbc.runtime.steal import steal_seconds, steal_since
+from wbc.timing.steal import steal_seconds, steal_since
 
 KEYS = ("deadline_misses", "loop_median_us", "loop_p99_us", "loop_max_us", "loop_stalls")
 

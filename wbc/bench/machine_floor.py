@@ -1,6 +1,6 @@
 """What the machine alone does to a paced loop: the deadline misses of loops of fixed, trivial work.
 
-Two floors, each paced exactly like the session's loop (:class:`~wbc.runtime.pacing.RateKeeper`, spinning),
+Two floors, each paced exactly like the session's loop (:class:`~wbc.timing.pacing.RateKeeper`, spinning),
 each iteration doing a fixed ``work_s`` of work with no cache misses, allocation, system calls or
 Python objects to blame:
 
@@ -12,7 +12,7 @@ Python objects to blame:
   sibling hyperthread on the host, a lower clock, memory contention), as the session's own work does.
 
 Run beside the session with the session's median work, they bound from below what its misses can
-be. :func:`~wbc.runtime.steal.steal_seconds` reads the hypervisor's steal time (Linux ``/proc/stat``)
+be. :func:`~wbc.timing.steal.steal_seconds` reads the hypervisor's steal time (Linux ``/proc/stat``)
 so the runs can say how much of it they suffered.
 """
 
@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wbc.runtime.pacing import RateKeeper
-from wbc.runtime.steal import steal_seconds, steal_since
+from wbc.timing.pacing import RateKeeper
+from wbc.timing.steal import steal_seconds, steal_since
 
 #: The floors :func:`run_floor` can run (module docstring).
 FLOOR_KINDS = ("spin", "compute")

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from sim.scenario import load_scenario
-from wbc.runtime.steal import steal_seconds, steal_since
+from wbc.timing.steal import steal_seconds, steal_since
 
 TELEOP = [sys.executable, "-m", "wbc.cli"]
 #: How long a stopped process may take to write its outputs (the log of a long run) before it is killed.

@@ -1,6 +1,6 @@
 """``teleop bench recorder``: what recording costs a paced 1 kHz loop, and where its writes belong.
 
-A loop paced like the session's (:class:`~wbc.runtime.pacing.RateKeeper`) spins ``--work`` µs per
+A loop paced like the session's (:class:`~wbc.timing.pacing.RateKeeper`) spins ``--work`` µs per
 cycle (the session loop's median work) and records a row of ``--width`` float64 columns (the
 session's) into a :class:`~wbc.record.recorder.Recorder` streaming to a file. Two ways of writing
 its blocks are interleaved in 1 s rounds: ``idle`` — in the slack of the period, after the work is
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from wbc.record.recorder import BLOCK_ROWS, Recorder
-from wbc.runtime.pacing import RateKeeper
+from wbc.timing.pacing import RateKeeper
 
 PERIOD_S = 1e-3
 WAYS = ("idle", "inline", "floor")

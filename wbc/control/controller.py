@@ -32,9 +32,9 @@ from retarget import FrameAlignment, OrientationMode, Pose, PoseRetargeter
 from retarget.conditioning import ConditionedTarget, TargetConditioner
 from retarget.haptics import ForceRenderer
 from robots.configuration import Configuration
-from robots.finite import all_finite
 from robots.interfaces import BUTTON_CLUTCH, ArmCommand, ArmState, MasterSample
 from robots.model import RobotModel
+from robots.numerics.finite import all_finite
 from robots.obstacles import Obstacle
 from tasks import (
     AccelerationLimit,

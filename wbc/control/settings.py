@@ -35,7 +35,7 @@ from retarget import DEFAULT_POSITION_SCALE, OPERATOR_BEHIND_ROBOT
 from retarget.haptics import BANDWIDTH, DEFAULT_FORCE_SCALE, RATE_LIMIT, TANGENTIAL_SCALE
 from robots import a2085
 from robots.errors import ConfigurationError
-from robots.rotations import ROTATION_TOLERANCE, rotation_defect
+from robots.numerics.rotations import ROTATION_TOLERANCE, rotation_defect
 from wbc.control.contact_guard import APPROACH_RATE, FORCE_RATE, MAX_PENETRATION, PRESS_STIFFNESS, TOUCH_SPEED
 from wbc.control.torque import TorqueSettings
 

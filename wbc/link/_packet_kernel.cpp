@@ -17,7 +17,7 @@
 #include <cstring>
 #include <vector>
 
-#include "robots/mat3.hpp"
+#include "robots/numerics/mat3.hpp"
 
 namespace py = pybind11;
 

@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from robots.interfaces import MasterSample
-from robots.rotations import rotation_defect
+from robots.numerics.rotations import rotation_defect
 from wbc.link import _packet_kernel
 
 MAGIC = 0x5754

@@ -8,7 +8,7 @@ numpy call instead of one per signal. Each signal is a column block of that row.
 Memory stays flat however long the run: the ring holds ``blocks × block_rows`` rows and
 :meth:`flush_block` writes the oldest complete block of rows to the recording file, one ``write`` of
 ``block_rows × width × 8`` bytes. A paced loop calls it in the slack of its period
-(:class:`~wbc.runtime.pacing.RateKeeper`'s ``idle``), after its work has been timed, so the write
+(:class:`~wbc.timing.pacing.RateKeeper`'s ``idle``), after its work has been timed, so the write
 stays off the deadline; only if the loop never has the time and the ring fills up does
 :meth:`record` write a block itself (counted in :attr:`Recorder.forced_flushes`).
 

@@ -37,7 +37,7 @@ from wbc.link.packets import SlaveFeedback
 from wbc.link.udp import UdpLink
 from wbc.record.recorder import Recorder, read_recording
 from wbc.runtime.force_control import ForceRequest
-from wbc.runtime.loop import Schedule, run_loop
+from wbc.timing.loop import Schedule, run_loop
 
 #: The master stops rendering a force that has not been refreshed for this long (s).
 FORCE_TIMEOUT_S = 0.02

@@ -26,10 +26,10 @@ from dataclasses import dataclass
 
 import ruckig
 
-from robots.finite import all_finite
 from robots.interfaces import ArmCommand, Backend
+from robots.numerics.finite import all_finite
 from wbc.control.controller import TeleopController
-from wbc.runtime.loop import Schedule, run_loop
+from wbc.timing.loop import Schedule, run_loop
 
 #: Seconds the reference must stay at rest before the arm counts as parked.
 SETTLE_S = 0.25

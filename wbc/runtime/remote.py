@@ -45,7 +45,6 @@ from wbc.runtime.arm_config import ArmConfig, load_arm_config
 from wbc.runtime.errors import SessionError
 from wbc.runtime.histogram import LogHistogram
 from wbc.runtime.live import LiveOptions, open_live
-from wbc.runtime.loop import Schedule, run_loop
 from wbc.runtime.master_station import MasterStation
 from wbc.runtime.operator_keys import HELP, apply_key, terminal_keys
 from wbc.runtime.park import park
@@ -57,7 +56,8 @@ from wbc.runtime.session import (
     controller_settings,
     table_obstacle,
 )
-from wbc.runtime.stop import stop_on_signals
+from wbc.timing.loop import Schedule, run_loop
+from wbc.timing.stop import stop_on_signals
 
 if TYPE_CHECKING:
     from wbc.record.dataset import DatasetRequest

@@ -41,7 +41,7 @@ from wbc.control.smoothing import ReferenceSmoother
 from wbc.control.torque import TorqueController, TorqueSettings
 from wbc.record.log import read_log
 from wbc.runtime.arm_config import ArmConfig, load_arm_config
-from wbc.runtime.pacing import RateKeeper
+from wbc.timing.pacing import RateKeeper
 
 #: Default share of the arm's velocity, acceleration and jerk limits the ease-in may use.
 DEFAULT_EASE_SCALE = 0.2
@@ -323,7 +323,7 @@ def replay_to(
     from sim.scenario import load_scenario
     from sim.world import MujocoWorld, Table
     from wbc.record.log import write_log
-    from wbc.runtime.stop import stop_on_signals
+    from wbc.timing.stop import stop_on_signals
 
     recording = load_recording(log, robot.limits)
     scenario = scenario if scenario is not None else load_scenario(None)

@@ -27,9 +27,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from robots import a2085
-from robots.finite import all_finite
 from robots.interfaces import Backend
 from robots.model import RobotModel, load_robot
+from robots.numerics.finite import all_finite
 from robots.obstacles import Obstacle
 from sim.network import ImpairedLink, NetworkConfig
 from sim.scenario import Scenario
@@ -46,10 +46,10 @@ from wbc.record.plots import plot_run
 from wbc.record.recorder import Recorder, layout_path
 from wbc.runtime.force_control import apply_force_control
 from wbc.runtime.live import LiveOptions, open_live
-from wbc.runtime.loop import Schedule, run_loop
 from wbc.runtime.master_station import MasterJob, MasterProcess, MasterRecord, MasterStation
-from wbc.runtime.steal import steal_seconds, steal_since
-from wbc.runtime.stop import StopRequest
+from wbc.timing.loop import Schedule, run_loop
+from wbc.timing.steal import steal_seconds, steal_since
+from wbc.timing.stop import StopRequest
 
 if TYPE_CHECKING:
     from wbc.record.dataset import DatasetRequest

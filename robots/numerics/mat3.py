@@ -4,9 +4,10 @@ A matrix is its nine entries row-major, ``(a00, a01, a02, a10, …, a22)``; a ve
 On these sizes one numpy call costs about as much as the whole product written out, so the loop's
 small rotation and vector algebra is done here and written into numpy buffers once at the end.
 
-``robots/mat3.hpp`` is the same algebra for the compiled kernels; where both have an operation
-(``transpose``, ``matvec``, and ``robots.rotations.rotation_defect``) it is written with the same float
-operations in the same order, and tests/test_mat3.py holds the two to the same floats, bit for bit.
+``robots/numerics/mat3.hpp`` is the same algebra for the compiled kernels; where both have an
+operation (``transpose``, ``matvec``, and ``robots.numerics.rotations.rotation_defect``) it is written
+with the same float operations in the same order, and tests/test_mat3.py holds the two to the same
+floats, bit for bit.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 // 3×3 matrices and 3-vectors for the compiled kernels. A matrix is its nine entries row-major, a vector its
-// three entries. The operations robots/mat3.py (transpose, matvec) and robots.rotations (rotation_defect)
+// three entries. The operations robots/numerics/mat3.py (transpose, matvec) and robots.numerics.rotations (rotation_defect)
 // also have are written with the same float operations in the same order, and tests/test_mat3.py holds the
-// two sides to the same floats, bit for bit, through robots/_mat3_kernel.cpp.
+// two sides to the same floats, bit for bit, through robots/numerics/_mat3_kernel.cpp.
 #pragma once
 
 #include <array>

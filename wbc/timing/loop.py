@@ -22,8 +22,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from wbc.runtime.pacing import IDLE_BUDGET_S, RateKeeper
-from wbc.runtime.stop import StopRequest
+from wbc.timing.pacing import IDLE_BUDGET_S, RateKeeper
+from wbc.timing.stop import StopRequest
 
 
 class Schedule(enum.Enum):
