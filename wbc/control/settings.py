@@ -238,7 +238,6 @@ class WatchdogSettings:
 class ControllerSettings:
     """Every tunable of one control cycle (SI units); the tree is drawn in the module docstring."""
 
-    PATH: ClassVar[str] = "controller"
     dt: float = 0.001
     retarget: RetargetSettings = field(default_factory=RetargetSettings)
     ik: IKSettings = field(default_factory=IKSettings)
