@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from wbc.runtime.remote import SlaveSilence
+
 TELEOP = [sys.executable, "-m", "wbc.cli"]
 KEY = "0123456789abcdef-shared-key"
 
@@ -140,6 +142,75 @@ def test_a_master_whose_slave_stops_says_so_and_fails(tmp_path):
     assert err.splitlines()[-1] == (
         f"teleop: error: the slave at 127.0.0.1:{port} stopped answering: no feedback for 1.0 s"
     )
+
+
+def test_slave_silence_counts_the_masters_own_running_time():
+    """A master cycle adds the time since the one before it, at most the cap; feedback resets it."""
+    silence = SlaveSilence(start=0.0, cap=0.5)
+    now = 0.0
+    for _ in range(1000):  # 1 s of 1 kHz cycles without feedback
+        now += 1e-3
+        silence.update(now, 0)
+    assert silence.seconds == pytest.approx(1.0)
+    now += 6.0  # the master itself stopped for 6 s: it could not listen, so 0.5 s of it counts
+    assert silence.update(now, 0) == pytest.approx(1.5)
+    assert silence.update(now + 1e-3, 1) == 0.0  # the slave answered
+    assert silence.update(now + 0.3, 1) == pytest.approx(0.3 - 1e-3)
+
+
+def test_a_master_stopped_longer_than_its_timeout_does_not_blame_a_live_slave(tmp_path):
+    """The master frozen (SIGSTOP) for longer than its feedback timeout, as a descheduled process or a
+    frozen virtual machine is, then continued: the slave answered all along, so the master re-opens the
+    session and goes on, and SIGINT ends it cleanly. Before, its first cycle after the stall found only
+    stale feedback queued and failed at once with "the slave … stopped answering" (on a 600 s bench
+    soak that surfaced only at the stop, as "slave exited 0, master 1", the master writing its log)."""
+    port = _free_port()
+    slave_err, master_err = tmp_path / "slave.err", tmp_path / "master.err"
+    with slave_err.open("w") as err:
+        slave = subprocess.Popen(
+            [*TELEOP, "slave", "--listen", f"127.0.0.1:{port}"],
+            env=_env(),
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+        )
+    master = None
+    try:
+        with master_err.open("w") as err:
+            master = subprocess.Popen(
+                [
+                    *TELEOP,
+                    "master",
+                    "--to",
+                    f"127.0.0.1:{port}",
+                    "--feedback-timeout",
+                    "2",
+                    "--duration",
+                    "60",
+                ],
+                env=_env(),
+                stdout=subprocess.PIPE,
+                stderr=err,
+                text=True,
+            )
+        _wait_for_line(master_err, "session with the slave")
+        time.sleep(0.5)
+        master.send_signal(signal.SIGSTOP)
+        time.sleep(3.0)
+        master.send_signal(signal.SIGCONT)
+        _wait_for_line(master_err, "open again", timeout=10.0)
+        time.sleep(2.5)  # longer than the timeout: the master hears the slave again
+        assert master.poll() is None, master_err.read_text()
+        master.send_signal(signal.SIGINT)
+        out, _ = master.communicate(timeout=30)
+        assert master.returncode == 0, master_err.read_text()
+        assert json.loads(out)["link"]["sessions"] >= 2
+        assert "stopped answering" not in master_err.read_text()
+    finally:
+        for process in (master, slave):
+            if process is not None and process.poll() is None:
+                process.send_signal(signal.SIGCONT)
+                process.kill()
+                process.wait()
 
 
 def _wait_for_line(path: Path, text: str, timeout: float = 60.0) -> None:

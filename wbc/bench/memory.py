@@ -4,9 +4,8 @@ Starts a real paced run in processes of its own on loopback — ``teleop slave``
 (the default; ``--run pair``) or one ``teleop sim`` with its master process (``--run sim``) — samples
 each process's resident set (``VmRSS`` of ``/proc/<pid>/status``) every ``--interval`` seconds, and
 reports, after the ``--warmup``, the least-squares slope (kB/s) and the growth (last − first sample)
-of each, with the runs' own deadline misses and watchdog trips. The pair is stopped as an operator
-would stop it: SIGINT to the slave first (so it ends with the master still streaming: a watchdog trip
-then is a real one), then to the master.
+of each, with the runs' own deadline misses and watchdog trips. The pair is stopped with SIGINT to both
+at once (:func:`_stop`), so that neither half sees the other fall silent.
 
 ``teleop bench memory --seconds 600`` is the 10-minute soak of docs/recording.md.
 Run as ``teleop bench memory [--seconds 60] [--warmup 15] [--run pair|sim] [--json FILE]``.

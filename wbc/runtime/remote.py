@@ -12,7 +12,9 @@ Nothing grows with the run: the slave records every cycle into the bounded ring 
 statistics are computed from that recording after the loop; the master keeps only counters.
 
 - The master says so in one line and fails (:class:`SessionError`) when no slave has answered, or the
-  slave has stopped answering, for ``feedback_timeout`` seconds; the operator's keys (when stdin is a
+  slave has stopped answering, for ``feedback_timeout`` seconds of the master's own running
+  (:class:`SlaveSilence`: a master that was itself stopped or descheduled, or on a machine that froze,
+  does not blame the slave for the time it could not listen); the operator's keys (when stdin is a
   terminal) change the slave's force scale and feedback on/off (wbc.runtime.operator_keys).
 - The slave, on the real arm, parks it before releasing the modules (wbc.runtime.park) whatever ends
   the loop: the duration, a signal, an exception (then a SessionError naming it). While the master
@@ -65,6 +67,36 @@ if TYPE_CHECKING:
 FEEDBACK_TIMEOUT_S = 5.0
 #: The master reads the operator's keys every this many cycles.
 KEY_EVERY = 20
+#: The most one master cycle adds to the slave's silence (s): a cycle that begins later than this after
+#: the one before it finds the master back from a stall of its own, not evidence that the slave is gone.
+STALL_CAP_S = 0.5
+
+
+class SlaveSilence:
+    """How long the slave has been silent, on the master's own running time (s).
+
+    Each master cycle without new feedback adds the time since the cycle before it, but at most
+    ``cap``: while the master itself does not run (stopped, descheduled, a frozen virtual machine) it
+    cannot hear the slave, and what it finds queued on its return is too old to be accepted, so on the
+    wall clock the first cycle after a stall of ``feedback_timeout`` would declare a live slave lost.
+    New feedback resets it. A slave that is really gone is still declared lost after
+    ``feedback_timeout`` of cycles (later only if the master itself keeps stalling)."""
+
+    def __init__(self, start: float, cap: float = STALL_CAP_S) -> None:
+        self.cap = cap
+        self.seconds = 0.0
+        self._last = start
+        self._count = 0
+
+    def update(self, now: float, feedback_count: int) -> float:
+        """Account for the cycle at ``now`` (``feedback_count``: feedback received so far); the silence."""
+        if feedback_count != self._count:
+            self._count = feedback_count
+            self.seconds = 0.0
+        else:
+            self.seconds += min(max(now - self._last, 0.0), self.cap)
+        self._last = now
+        return self.seconds
 
 
 def _say(line: str) -> None:
@@ -87,7 +119,8 @@ def run_master(
     With ``out_dir``, records every cycle as the slave does (:func:`record_master`) and writes
     ``metrics.json`` (the counters) and ``log.mcap`` there.
 
-    Raises SessionError when the slave has not answered for ``feedback_timeout`` seconds."""
+    Raises SessionError when the slave has not answered for ``feedback_timeout`` seconds of the master's
+    running (:class:`SlaveSilence`)."""
     settings = controller_settings(scenario)
     options = link if link is not None else LinkOptions("udp", peer, remote=remote)
     end = open_link(options, True, key)
@@ -122,6 +155,7 @@ def run_master(
             _say(f"teleop: {HELP}")
 
         sessions = [0]
+        silence = SlaveSilence(start)
 
         def tick(now: float) -> bool:
             nonlocal failure
@@ -133,8 +167,7 @@ def run_master(
                 _say(f"teleop: session with the slave at {target} open{again}")
             if keys is not None and cycle[0] % KEY_EVERY == 0:
                 _operator_keys(station, keys.read(), now)
-            heard = station.feedback_time if station.feedback_count else start
-            if now - heard > feedback_timeout:
+            if silence.update(now, station.feedback_count) > feedback_timeout:
                 if station.feedback_count:
                     failure = (
                         f"the slave at {target} stopped answering: no feedback for {feedback_timeout:.1f} s"
