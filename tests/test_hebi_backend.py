@@ -9,6 +9,7 @@ uses a real ``hebi.Lookup()`` on this machine, where no modules are on the netwo
 from __future__ import annotations
 
 import sys
+import threading
 import time
 import xml.etree.ElementTree as ET
 
@@ -160,6 +161,35 @@ def test_missing_feedback_holds_the_state_counts_it_then_fails_after_the_timeout
         b.read()
     group.silent = False
     assert b.read().t == pytest.approx(0.1001)  # feedback back: fresh again
+
+
+def test_the_first_read_waits_for_a_measurement_and_never_serves_the_unmeasured_zeros():
+    """Before the group's first feedback the state holds zeros, not the arm: seeding a controller with
+    them would command the arm to jump to q = 0. The first read waits for a measurement instead."""
+    group = _DropoutGroup()
+    b = HebiBackend(group, feedback_timeout_s=1.0)
+    b.write(_command(np.full(6, 0.7), np.zeros(6), np.zeros(6)))  # the imitated arm now reports 0.7
+    group.silent = True
+    threading.Timer(0.05, setattr, (group, "silent", False)).start()
+    start = time.perf_counter()
+    state = b.read()
+    assert time.perf_counter() - start >= 0.04
+    np.testing.assert_allclose(state.q, 0.7, atol=F32)
+    assert b.counters.feedback == 1 and b.counters.stale_reads == 0
+    b.close()
+
+
+def test_a_group_that_never_answers_fails_the_first_read_in_one_line():
+    group = _DropoutGroup()
+    b = HebiBackend(group, feedback_timeout_s=0.1)
+    group.silent = True
+    with pytest.raises(
+        HebiFeedbackLostError, match=r"no feedback from the HEBI group yet, 0\.1 s after"
+    ) as lost:
+        b.read()
+    assert "\n" not in str(lost.value)
+    group.silent = False
+    b.close()
 
 
 def test_lookup_without_modules_names_family_names_and_waits():

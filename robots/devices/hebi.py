@@ -16,7 +16,9 @@ for it (``get_next_feedback(timeout_ms=0)``), because the control loop owns the 
 loop must not block for the 500 ms hebi-py default. A cycle with no new feedback keeps the previous
 state (its ``t`` unchanged, so a consumer can see the age) and is counted in
 :attr:`HebiCounters.stale_reads`; when no feedback has arrived for ``feedback_timeout_s`` the read
-raises :class:`HebiFeedbackLostError`, since controlling on a state that old is unsafe. The modules
+raises :class:`HebiFeedbackLostError`, since controlling on a state that old is unsafe. The very first
+read is the exception: it polls until the group's first feedback (up to that timeout), so a state
+that was never measured is never served. The modules
 drop any command older than ``command_lifetime_ms`` (they go limp), so a dead loop cannot leave the
 arm driven.
 
@@ -49,6 +51,8 @@ DEFAULT_FEEDBACK_HZ = 1000.0
 DEFAULT_COMMAND_LIFETIME_MS = 100
 #: Default time without feedback after which ``read`` gives up (s).
 DEFAULT_FEEDBACK_TIMEOUT_S = 0.25
+#: Poll period while waiting for the group's first feedback (s).
+FIRST_FEEDBACK_POLL_S = 5e-4
 #: Default discovery time before the group request (s), and how long that request waits (ms).
 DEFAULT_LOOKUP_WAIT_S = 2.0
 DEFAULT_TIMEOUT_MS = 500
@@ -219,11 +223,15 @@ class HebiBackend:
         q ← feedback.position (rad), dq ← feedback.velocity (rad/s), tau ← feedback.effort (N·m),
         t ← clock() at the read that brought fresh feedback; wrench stays NaN. Without new
         feedback the previous state is returned unchanged and counted; after
-        ``feedback_timeout_s`` without any, HebiFeedbackLostError.
+        ``feedback_timeout_s`` without any, HebiFeedbackLostError. The first read returns a measured
+        state or raises: it waits (polling) for the group's first feedback, up to ``feedback_timeout_s``.
         """
         self._check_open()
         now = self._clock()
         if self._group.get_next_feedback(timeout_ms=0, reuse_fbk=self._feedback) is None:
+            if self.counters.feedback == 0:
+                now = self._await_first_feedback()
+                return self._refill(now)
             self.counters.stale_reads += 1
             silent = now - self._last_feedback_time
             if silent > self._feedback_timeout_s:
@@ -232,6 +240,10 @@ class HebiBackend:
                     f"(timeout {self._feedback_timeout_s} s, {self.counters.stale_reads} stale reads)"
                 )
             return self._state
+        return self._refill(now)
+
+    def _refill(self, now: float) -> ArmState:
+        """The state from the feedback just received, stamped ``now``."""
         state = self._state
         self._feedback.get_position(state.q)
         self._feedback.get_velocity(state.dq)
@@ -240,6 +252,20 @@ class HebiBackend:
         self._last_feedback_time = now
         self.counters.feedback += 1
         return state
+
+    def _await_first_feedback(self) -> float:
+        """Poll (never block in libhebi) until the first feedback arrives, at most ``feedback_timeout_s``
+        of wall time; returns the clock then. Before it the state holds no measurement — zeros that, fed
+        to a controller as the arm's pose, would command the arm to jump there — so it is never served."""
+        deadline = time.monotonic() + self._feedback_timeout_s
+        while self._group.get_next_feedback(timeout_ms=0, reuse_fbk=self._feedback) is None:
+            if time.monotonic() > deadline:
+                raise HebiFeedbackLostError(
+                    f"no feedback from the HEBI group yet, {self._feedback_timeout_s} s after it was opened: "
+                    "nothing measured to start from"
+                )
+            time.sleep(FIRST_FEEDBACK_POLL_S)
+        return self._clock()
 
     def write(self, command: ArmCommand) -> None:
         """Send position = q, velocity = dq, effort = tau (NaN = no set-point); nothing is sent if
