@@ -404,21 +404,29 @@ class MujocoWorld:
                 count += 1
         return count
 
-    def check_start(self, max_penetration: float = MAX_START_PENETRATION) -> None:
+    def check_start(
+        self,
+        max_penetration: float = MAX_START_PENETRATION,
+        subject: str = "the start configuration (robot.q0)",
+        remedy: str = "move robot.q0 or the obstacle",
+        table: bool = True,
+    ) -> None:
         """Raise :class:`StartInsideObstacleError` if, at the current configuration, any moving link — the
-        tool included — is more than ``max_penetration`` (m) inside an obstacle or the table."""
+        tool included — is more than ``max_penetration`` (m) inside an obstacle or (``table``) the
+        table. The message names ``subject``, the surface and the depth, and ends with ``remedy``."""
         m, d = self.model, self.data
         moving = [int(g) for g in self.arm_geoms if m.body_weldid[m.geom_bodyid[g]] != 0]
         surfaces = [
             (f"obstacle {o.name!r}", int(g)) for o, g in zip(self.obstacles, self.obstacle_geoms, strict=True)
         ]
-        surfaces.append(("the table", m.geom("table").id))
+        if table:
+            surfaces.append(("the table", m.geom("table").id))
         for label, surface in surfaces:
             depth = -min(mujoco.mj_geomDistance(m, d, g, surface, 1.0, self._fromto) for g in moving)
             if depth > max_penetration:
                 raise StartInsideObstacleError(
-                    f"the start configuration (robot.q0) puts the arm {1e3 * depth:.1f} mm inside {label}; "
-                    f"at most {1e3 * max_penetration:.0f} mm is allowed: move robot.q0 or the obstacle"
+                    f"{subject} puts the arm {1e3 * depth:.1f} mm inside {label}; "
+                    f"at most {1e3 * max_penetration:.0f} mm is allowed: {remedy}"
                 )
 
     def distances(self, distmax: float = 1.0) -> np.ndarray:

@@ -162,3 +162,37 @@ def test_the_workspace_box_keeps_the_arm_inside_while_the_operator_reaches_past_
     assert run.signals["target_pos"][:, 0].max() > 0.58
     assert run.signals["ee_pos"][:, 0].max() < 0.56 + 0.002
     assert run.metrics["workspace_clamped"] > 0 and run.metrics["ik_fallbacks"] == 0
+
+
+#: A pose whose upper arm lies about 28 mm inside the packaged cell's table.
+INSIDE_THE_TABLE = np.array([0.0, 0.4, 1.0, 2.2, -1.57, 0.0])
+
+
+def test_a_real_arm_measured_inside_its_cell_is_refused_before_the_link_opens(monkeypatch):
+    """The HEBI slave checks the measured pose against the config's obstacles as a simulation checks
+    its start: one line naming the obstacle and the depth, the modules released, nothing commanded.
+    hebi-py's imitation group stands in for the modules (they are not here), reporting that pose."""
+    hebi = pytest.importorskip("hebi")
+    from robots.devices.hebi import HebiBackend
+    from robots.interfaces import ArmCommand
+    from sim.world import StartInsideObstacleError
+    from wbc.runtime.remote import check_measured_start, run_slave
+
+    group = hebi.util.create_imitation_group(6)
+    assert group.get_next_feedback(timeout_ms=1000) is not None
+    backend = HebiBackend(group)
+    backend.write(ArmCommand(tau=np.zeros(6), q=INSIDE_THE_TABLE.copy(), dq=np.zeros(6)))
+    sent: list[ArmCommand] = []
+    monkeypatch.setattr(HebiBackend, "connect", classmethod(lambda cls, **options: backend))
+    monkeypatch.setattr(backend, "write", sent.append)
+    with pytest.raises(
+        StartInsideObstacleError,
+        match=r"the measured pose puts the arm \d+\.\d mm inside obstacle 'table'",
+    ):
+        run_slave(
+            load_scenario(), ("127.0.0.1", _free_port()), "hebi", duration=0.5, arm_config=load_arm_config()
+        )
+    assert sent == []
+    with pytest.raises(RuntimeError, match="closed"):  # the modules were released
+        backend.read()
+    check_measured_start(np.array(load_scenario().robot.q0), load_arm_config().obstacles)  # home is clear

@@ -35,6 +35,7 @@ import numpy as np
 
 from robots.interfaces import Backend, MasterDevice
 from robots.model import load_robot
+from robots.obstacles import Obstacle
 from sim.scenario import Scenario
 from sim.touch_sim import SimulatedTouch
 from sim.world import MujocoWorld, Table, scene_spec
@@ -98,6 +99,21 @@ class SlaveSilence:
             self.seconds += min(max(now - self._last, 0.0), self.cap)
         self._last = now
         return self.seconds
+
+
+def check_measured_start(q: np.ndarray, cell: tuple[Obstacle, ...]) -> None:
+    """Refuse to drive a real arm that, as measured at ``q``, already lies more than 1 mm inside one of
+    its cell's obstacles (the arm config's, the table included there): the IK's collision rows keep it
+    from going deeper but would push it out at whatever speed their gain gives. The same check as a
+    simulation's start (:meth:`sim.world.MujocoWorld.check_start`), on a model of the cell; a
+    StartInsideObstacleError names the obstacle and the depth."""
+    probe = MujocoWorld(cell)
+    probe.place(q)
+    probe.check_start(
+        subject="the measured pose",
+        remedy="move it clear by hand (or correct the arm config's obstacles) before starting",
+        table=False,
+    )
 
 
 def _say(line: str) -> None:
@@ -314,6 +330,11 @@ def run_slave(
         arm_config = arm_config if arm_config is not None else load_arm_config()
         settings, cell = arm_config.settings, arm_config.obstacles
         arm, advance, position_command = HebiBackend.connect(**arm_config.connect_options()), None, True
+        try:
+            check_measured_start(arm.read().q, cell)
+        except BaseException:
+            arm.close()
+            raise
         obstacles = cell
     else:
         raise ValueError(f"unknown backend {backend!r}; use 'mujoco' or 'hebi'")
