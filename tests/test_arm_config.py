@@ -176,7 +176,8 @@ def test_a_real_arm_measured_inside_its_cell_is_refused_before_the_link_opens(mo
     from robots.devices.hebi import HebiBackend
     from robots.interfaces import ArmCommand
     from sim.world import StartInsideObstacleError
-    from wbc.runtime.remote import check_measured_start, run_slave
+    from wbc.runtime.arm_config import check_measured_start
+    from wbc.runtime.remote import run_slave
 
     group = hebi.util.create_imitation_group(6)
     assert group.get_next_feedback(timeout_ms=1000) is not None

@@ -16,9 +16,10 @@ controller settings for this arm. One JSON file, after ``hebi.arm``'s single con
 Every block and key is optional: the file is laid over the packaged one (:data:`PACKAGED`: the kit on
 its table, the workspace above, the torque layer's plant terms off — the modules' own effort loops
 hide rotor inertia and gearbox friction), object by object, and what neither sets takes the driver's
-or the settings' default. The workspace
-clamps the tool target (``controller.retarget.workspace_min``/``max``): the operator can reach past
-it, the arm stays inside. Errors are ConfigurationErrors naming the file and the field, e.g.
+or the settings' default. The workspace clamps the tool target (``controller.retarget.workspace_min``
+/ ``max``): the operator can reach past it, the arm stays inside. Before a real arm is driven
+(``teleop slave``, ``teleop replay --to hebi``) :func:`check_measured_start` holds its measured pose
+to the cell's obstacles. Errors are ConfigurationErrors naming the file and the field, e.g.
 ``cell.json: hebi.timeout_ms must be an integer, got 0.5``.
 """
 
@@ -29,6 +30,8 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from robots.a2085 import FAMILY, JOINT_NAMES
 from robots.devices.hebi import (
@@ -42,6 +45,7 @@ from robots.devices.hebi import (
 from robots.errors import ConfigurationError
 from robots.obstacles import Obstacle
 from sim.scenario import parse_obstacles
+from sim.world import MujocoWorld
 from wbc.control.settings import ControllerSettings, apply_overrides
 
 #: The packaged config (the A-2085-06 kit on its table).
@@ -180,3 +184,18 @@ def _gains(gains: str | None, folder: Path | None) -> Path | None:
     if not path.is_file():
         raise ConfigurationError(f"hebi.gains file {path} does not exist")
     return path
+
+
+def check_measured_start(q: np.ndarray, cell: tuple[Obstacle, ...]) -> None:
+    """Refuse to drive a real arm that, as measured at ``q``, already lies more than 1 mm inside one of
+    its cell's obstacles (the arm config's, the table included there): the IK's collision rows keep it
+    from going deeper but would push it out at whatever speed their gain gives. The same check as a
+    simulation's start (:meth:`sim.world.MujocoWorld.check_start`), on a model of the cell; a
+    StartInsideObstacleError names the obstacle and the depth."""
+    probe = MujocoWorld(cell)
+    probe.place(q)
+    probe.check_start(
+        subject="the measured pose",
+        remedy="move it clear by hand (or correct the arm config's obstacles) before starting",
+        table=False,
+    )

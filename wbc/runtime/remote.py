@@ -35,7 +35,6 @@ import numpy as np
 
 from robots.interfaces import Backend, MasterDevice
 from robots.model import load_robot
-from robots.obstacles import Obstacle
 from sim.scenario import Scenario
 from sim.touch_sim import SimulatedTouch
 from sim.world import MujocoWorld, Table, scene_spec
@@ -44,7 +43,7 @@ from wbc.link.packets import Status
 from wbc.link.transports import LinkOptions, open_link
 from wbc.record.log import write_log
 from wbc.record.recorder import Recorder, layout_path
-from wbc.runtime.arm_config import ArmConfig, load_arm_config
+from wbc.runtime.arm_config import ArmConfig, check_measured_start, load_arm_config
 from wbc.runtime.errors import SessionError
 from wbc.runtime.histogram import LogHistogram
 from wbc.runtime.live import LiveOptions, open_live
@@ -99,21 +98,6 @@ class SlaveSilence:
             self.seconds += min(max(now - self._last, 0.0), self.cap)
         self._last = now
         return self.seconds
-
-
-def check_measured_start(q: np.ndarray, cell: tuple[Obstacle, ...]) -> None:
-    """Refuse to drive a real arm that, as measured at ``q``, already lies more than 1 mm inside one of
-    its cell's obstacles (the arm config's, the table included there): the IK's collision rows keep it
-    from going deeper but would push it out at whatever speed their gain gives. The same check as a
-    simulation's start (:meth:`sim.world.MujocoWorld.check_start`), on a model of the cell; a
-    StartInsideObstacleError names the obstacle and the depth."""
-    probe = MujocoWorld(cell)
-    probe.place(q)
-    probe.check_start(
-        subject="the measured pose",
-        remedy="move it clear by hand (or correct the arm config's obstacles) before starting",
-        table=False,
-    )
 
 
 def _say(line: str) -> None:

@@ -40,7 +40,7 @@ from robots.model import RobotModel
 from wbc.control.smoothing import ReferenceSmoother
 from wbc.control.torque import TorqueController, TorqueSettings
 from wbc.record.log import read_log
-from wbc.runtime.arm_config import ArmConfig, load_arm_config
+from wbc.runtime.arm_config import ArmConfig, check_measured_start, load_arm_config
 from wbc.timing.pacing import RateKeeper
 
 #: Default share of the arm's velocity, acceleration and jerk limits the ease-in may use.
@@ -337,6 +337,11 @@ def replay_to(
 
         arm_config = arm_config if arm_config is not None else load_arm_config()
         arm, position_command, paced = HebiBackend.connect(**arm_config.connect_options()), True, True
+        try:
+            check_measured_start(arm.read().q, arm_config.obstacles)
+        except BaseException:
+            arm.close()
+            raise
         torque = arm_config.settings.torque
     else:
         raise ValueError(f"unknown replay target {target!r}; use 'mujoco' or 'hebi'")
