@@ -337,3 +337,18 @@ def test_keys_shorter_than_sixteen_bytes_or_not_bytes_are_refused():
         PacketCodec(Kind.MASTER, b"short")
     with pytest.raises(TypeError, match="key"):
         PacketCodec(Kind.MASTER, "a string key of enough length")
+
+
+def test_the_kernels_reason_codes_are_paired_with_the_reasons_by_name():
+    """The codec kernel exports its codes by name; each (VALID aside) is the RejectReason of that name,
+    so reordering either enum cannot remap a rejection (the tests above see each one end to end)."""
+    from wbc.link import _packet_kernel
+    from wbc.link.packets import KERNEL_REASONS
+
+    members = _packet_kernel.Reason.__members__
+    assert set(members) - {"VALID"} <= {reason.name for reason in RejectReason}
+    assert len({int(code) for code in members.values()}) == len(members) == len(KERNEL_REASONS)
+    assert KERNEL_REASONS[int(members["VALID"])] is None
+    for name, code in members.items():
+        if name != "VALID":
+            assert KERNEL_REASONS[int(code)] is RejectReason[name]

@@ -23,7 +23,8 @@ namespace py = pybind11;
 
 namespace {
 
-/// RejectReason order of wbc.link.packets (0: valid).
+/// Why decode (or encode) refused: exported by name (py::enum_ below) and paired with
+/// wbc.link.packets.RejectReason by member name, so reordering either enum cannot remap them (0: valid).
 enum Reason : int {
   kValid = 0,
   kSize,
@@ -228,6 +229,17 @@ PYBIND11_MODULE(_packet_kernel, m) {
   m.doc() = "The packet codec's per-packet work (wbc/link/packets.py documents the wire format).";
   m.attr("TAG_SIZE") = kTagSize;
   m.attr("HEADER_SIZE") = kHeaderSize;
+  py::enum_<Reason>(m, "Reason", "What encode and decode return: VALID, or RejectReason by member name.")
+      .value("VALID", kValid)
+      .value("SIZE", kSize)
+      .value("MAGIC", kMagic)
+      .value("VERSION", kVersion)
+      .value("KIND", kKind)
+      .value("CHECKSUM", kChecksum)
+      .value("AUTH", kAuth)
+      .value("SESSION", kSession)
+      .value("NONFINITE", kNonFinite)
+      .value("ROTATION", kRotation);
   py::class_<PacketKernel>(m, "PacketKernel")
       .def(py::init<int, int, int, std::vector<int>, std::vector<bool>, int, double, bool>(), py::arg("magic"),
            py::arg("version"), py::arg("kind"), py::arg("sizes"), py::arg("raw"), py::arg("rotation_array"),

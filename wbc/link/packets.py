@@ -414,7 +414,7 @@ class PacketCodec:
         values = self._header_values
         code = self._kernel.decode(data, self.session, values, self._fields(out), tag)
         if code != 0:
-            return _REASONS[code]
+            return KERNEL_REASONS[code]
         seq, t_send, t_echo, t_hold, flags = values.tolist()
         header.kind = self.kind
         header.seq = int(seq)
@@ -466,5 +466,8 @@ class PacketCodec:
         return PacketError(reason, details.get(reason, ""))
 
 
-#: The kernel's reason codes (wbc/link/_packet_kernel.cpp) in RejectReason order; 0 is a valid packet.
-_REASONS = (None, *RejectReason)
+_KERNEL_REASONS = _packet_kernel.Reason.__members__
+#: The kernel's codes (wbc/link/_packet_kernel.cpp), paired with RejectReason by member name; VALID is None.
+KERNEL_REASONS: dict[int, RejectReason | None] = {
+    int(code): None if name == "VALID" else RejectReason[name] for name, code in _KERNEL_REASONS.items()
+}
