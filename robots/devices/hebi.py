@@ -115,12 +115,11 @@ class HebiBackend:
         hebi = import_hebi()
         if group is None:
             raise ValueError("HebiBackend needs a hebi Group, got None")
-        _check_positive("feedback_hz", feedback_hz)
-        _check_positive("feedback_timeout_s", feedback_timeout_s)
-        if isinstance(command_lifetime_ms, bool) or not isinstance(command_lifetime_ms, int):
-            raise TypeError(f"command_lifetime_ms must be an int (ms), got {command_lifetime_ms!r}")
-        if command_lifetime_ms < 0:
-            raise ValueError(f"command_lifetime_ms must be ≥ 0 (0 = forever), got {command_lifetime_ms}")
+        check_options(
+            feedback_hz=feedback_hz,
+            command_lifetime_ms=command_lifetime_ms,
+            feedback_timeout_s=feedback_timeout_s,
+        )
         self._hebi = hebi
         self._group = group
         self.size = int(group.size)
@@ -166,14 +165,7 @@ class HebiBackend:
         were visible) when no such group answers.
         """
         hebi = import_hebi()
-        if not isinstance(family, str) or not family:
-            raise ValueError(f"family must be a non-empty string, got {family!r}")
-        if isinstance(names, str) or not names or not all(isinstance(n, str) and n for n in names):
-            raise ValueError(f"names must be a non-empty sequence of non-empty strings, got {names!r}")
-        if not (_is_number(lookup_wait_s) and math.isfinite(lookup_wait_s) and lookup_wait_s >= 0):
-            raise ValueError(f"lookup_wait_s must be a finite number ≥ 0 (s), got {lookup_wait_s!r}")
-        if isinstance(timeout_ms, bool) or not isinstance(timeout_ms, int) or timeout_ms <= 0:
-            raise ValueError(f"timeout_ms must be a positive int (ms), got {timeout_ms!r}")
+        check_options(family=family, names=names, lookup_wait_s=lookup_wait_s, timeout_ms=timeout_ms)
         names = list(names)
         lookup = hebi.Lookup()
         time.sleep(lookup_wait_s)
@@ -331,9 +323,33 @@ class HebiBackend:
 
 
 def _is_number(value: object) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
-def _check_positive(name: str, value: float) -> None:
-    if not (_is_number(value) and math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+def _is_int(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+#: Each option of :meth:`HebiBackend.connect` and the constructor: its test, and what it must be.
+_OPTIONS: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "family": (lambda v: isinstance(v, str) and bool(v), "a non-empty string"),
+    "names": (
+        lambda v: not isinstance(v, str) and len(v) > 0 and all(isinstance(n, str) and n for n in v),
+        "a non-empty sequence of non-empty strings",
+    ),
+    "lookup_wait_s": (lambda v: _is_number(v) and v >= 0, "≥ 0 (s, finite)"),
+    "timeout_ms": (lambda v: _is_int(v) and v > 0, "a positive int (ms)"),
+    "feedback_hz": (lambda v: _is_number(v) and v > 0, "> 0 (Hz, finite)"),
+    "command_lifetime_ms": (lambda v: _is_int(v) and v >= 0, "an int ≥ 0 (ms; 0 = forever)"),
+    "feedback_timeout_s": (lambda v: _is_number(v) and v > 0, "> 0 (s, finite)"),
+}
+
+
+def check_options(prefix: str = "", **options: Any) -> None:
+    """ConfigurationError (a ValueError) naming ``prefix`` + the first of ``options`` (keyword
+    arguments of :meth:`HebiBackend.connect`) that is out of range — the one check the driver and the
+    arm's config file (``prefix`` "hebi.") share."""
+    for name, value in options.items():
+        test, what = _OPTIONS[name]
+        if not test(value):
+            raise ConfigurationError(f"{prefix}{name} must be {what}, got {value!r}")

@@ -190,7 +190,7 @@ class TeleopController:
         )
         self.watchdog = Watchdog(s.watchdog.timeout_s)
         box = (s.retarget.workspace_min, s.retarget.workspace_max)
-        self._workspace = None if box[0] is None else (np.array(box[0]), np.array(box[1]))
+        self._workspace = None if box[0] is None else tuple(zip(*box, strict=True))  # (low, high) per axis
         self.counters = ControllerCounters()
         self.output = CycleOutput()
         self.mode = Mode.FOLLOW
@@ -223,14 +223,18 @@ class TeleopController:
         self._heard_master = False
         self._following = False
 
-    def _clamp_to_workspace(self, goal: ConditionedTarget, low: np.ndarray, high: np.ndarray) -> None:
-        """Move the target into the workspace box (robot base frame), stopping its velocity along each
-        clamped axis: the operator may reach past the box, the tool stays inside."""
-        outside = (goal.position < low) | (goal.position > high)
-        if outside.any():
-            np.clip(goal.position, low, high, out=goal.position)
-            goal.velocity[outside] = 0.0
-            self.counters.workspace_clamped += 1
+    def _clamp_to_workspace(self, goal: ConditionedTarget, box: tuple[tuple[float, float], ...]) -> None:
+        """Move the target into the workspace ``box`` ((low, high) per axis, robot base frame), stopping
+        its velocity along each clamped axis: the operator may reach past the box, the tool stays
+        inside. Scalar work on three axes, no arrays made per cycle."""
+        position, clamped = goal.position, False
+        for axis, (low, high) in enumerate(box):
+            value = position[axis]
+            if value < low or value > high:
+                position[axis] = low if value < low else high
+                goal.velocity[axis] = 0.0
+                clamped = True
+        self.counters.workspace_clamped += clamped
 
     # ------------------------------------------------------------------ the cycle
     def step(self, sample: MasterSample | None, state: ArmState, now: float) -> CycleOutput:
@@ -259,7 +263,7 @@ class TeleopController:
                 self.conditioner.push(sample.t, now, target.position, target.rotation)
             goal = self.conditioner.update(now)
             if self._workspace is not None:
-                self._clamp_to_workspace(goal, *self._workspace)
+                self._clamp_to_workspace(goal, self._workspace)
             self.contact_guard.press(out.tool_position, goal)  # the last cycle's measured tool
             self.approach.aim(tool.translation, tool.rotation, goal)
             self.contact_guard.govern(tool.translation, self.approach.position, self.approach.gain)

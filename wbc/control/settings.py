@@ -57,7 +57,9 @@ def _fail(message: str) -> typing.NoReturn:
     raise ConfigurationError(message)
 
 
-def _check_signs(node: object, path: str, positive: tuple[str, ...] = (), non_negative: tuple[str, ...] = ()):
+def _check_signs(
+    node: object, path: str, positive: tuple[str, ...] = (), non_negative: tuple[str, ...] = ()
+) -> None:
     for name in positive:
         if not getattr(node, name) > 0:
             _fail(f"{path}.{name} must be > 0, got {getattr(node, name)}")

@@ -26,7 +26,7 @@ to the cell's obstacles. Errors are ConfigurationErrors naming the file and the 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -41,6 +41,7 @@ from robots.devices.hebi import (
     DEFAULT_LOOKUP_WAIT_S,
     DEFAULT_TIMEOUT_MS,
     GAINS_FILE,
+    check_options,
 )
 from robots.errors import ConfigurationError
 from robots.obstacles import Obstacle
@@ -68,18 +69,12 @@ class HebiSettings:
     feedback_timeout_s: float = DEFAULT_FEEDBACK_TIMEOUT_S
 
     def __post_init__(self) -> None:
-        if not self.family:
-            raise ConfigurationError("hebi.family must be a non-empty string")
         if len(self.names) != len(JOINT_NAMES) or not all(self.names):
             raise ConfigurationError(
                 f"hebi.names must be {len(JOINT_NAMES)} non-empty module names, got {list(self.names)}"
             )
-        for name in ("lookup_wait_s", "command_lifetime_ms"):
-            if getattr(self, name) < 0:
-                raise ConfigurationError(f"hebi.{name} must be ≥ 0, got {getattr(self, name)}")
-        for name in ("timeout_ms", "feedback_hz", "feedback_timeout_s"):
-            if not getattr(self, name) > 0:
-                raise ConfigurationError(f"hebi.{name} must be > 0, got {getattr(self, name)}")
+        options = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "gains"}
+        check_options("hebi.", **options)
 
 
 @dataclass(frozen=True)
