@@ -284,6 +284,39 @@ def test_a_live_session_cannot_be_taken_over_and_a_restarted_master_is_back_with
         assert slave.counters.sessions == 2
 
 
+def test_a_session_just_welcomed_cannot_be_taken_before_its_first_packet_arrives():
+    """Fake clock, no sleeps: master A is welcomed and streams, but its first packet is still on the
+    way when master B (with the key, from another address) says HELLO. B is refused (busy) and gets no
+    session; A's packet then confirms A's. Once a pending session has expired, a new master is welcome."""
+    clock = FakeClock()
+    slave = UdpLink.slave_end(key=KEY, clock=clock, max_age=0.2)
+    a = UdpLink.master_end(slave.address, key=KEY, clock=clock, max_age=0.2)
+    b = UdpLink.master_end(slave.address, key=KEY, clock=clock, max_age=0.2)
+    with slave, a, b:
+        a.poll()  # HELLO
+        drain(slave)  # WELCOME: A's session is pending at the slave
+        drain(a)
+        assert a.session is not None and slave.pending is not None
+        b.poll()  # B's HELLO arrives before A's first packet
+        drain(slave)
+        drain(b)
+        assert b.session is None and slave.counters.rejected[RejectReason.BUSY] == 1
+        assert exchange(a, slave, clock, 3) == 3 and slave.session.peer == a.address
+
+    slave = UdpLink.slave_end(key=KEY, clock=clock, max_age=0.2)
+    a = UdpLink.master_end(slave.address, key=KEY, clock=clock, max_age=0.2)
+    b = UdpLink.master_end(slave.address, key=KEY, clock=clock, max_age=0.2)
+    with slave, a, b:
+        a.poll()
+        drain(slave)  # pending for A, which then dies before its first packet
+        a.close()
+        clock.t += 1.01  # past PENDING_S
+        b.poll()
+        drain(slave)
+        drain(b)
+        assert b.session is not None
+
+
 class _Stylus:
     """A master device whose buttons the test sets (the clutch held or not); positions are fixed."""
 

@@ -6,9 +6,10 @@ protocol on top, the same for every transport:
 - **Sessions** (wbc.link.handshake). The master end, while it has no session, sends a HELLO every
   ``hello_interval_s`` from ``poll``; the slave end answers each with a WELCOME and holds the session
   *pending* until the first packet tagged with its key arrives, which confirms it and pins the peer's
-  address. A slave whose session is live (a valid packet within ``takeover_after_s``) answers a HELLO
-  from another address with nothing (``busy``; over UDP it does not even arrive), and over a
-  transport without addresses (``addressed`` False: Zenoh) any HELLO; once it has been silent that
+  address. A slave whose session is live (a valid packet within ``takeover_after_s``) or pending
+  (welcomed less than ``PENDING_S`` ago) answers a HELLO from another address with nothing (``busy``;
+  over UDP it does not even arrive), and over a transport without addresses (``addressed`` False:
+  Zenoh) any HELLO but the resend of the one it welcomed; once it has been silent that
   long a new master can take over (a restarted master is back within ``takeover_after_s`` +
   ``hello_interval_s``). Its own master, re-handshaking from its address, is answered at once. A
   master that has heard no valid feedback for ``rehandshake_after_s`` drops its session and says
@@ -393,6 +394,15 @@ class LinkEndpoint:
         if active is not None and now - active.last_valid <= self.takeover_after_s:
             if source != active.peer or not self.addressed:
                 return RejectReason.BUSY  # another master (or, without addresses, maybe another)
+        if (
+            pending is not None
+            and now - pending.opened < PENDING_S
+            and not (pending.master_nonce == nonce).all()
+        ):
+            if source != pending.peer or not self.addressed:
+                # The master welcomed a moment ago already streams under this session, though its first
+                # packet is still on its way: another master's HELLO must not take the session over.
+                return RejectReason.BUSY
         if pending is None or pending.peer != source or not (pending.master_nonce == nonce).all():
             pending = self.pending = Session.open(
                 self.key, nonce, fresh_nonce(), source, self._session_kinds, now
