@@ -9,13 +9,14 @@ HEBI's URDF components. Velocity and torque limits are the conservative X-series
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from robots.arm import ArmSpec
 from robots.limits import JointLimits
+from robots.springs import SpringSpec
 
 URDF_PATH = Path(__file__).with_name("a2085.urdf")
 
@@ -77,37 +78,6 @@ class ActuatorSpec:
         return (0.055, 0.0375, self.output_z / 2)
 
 
-@dataclass(frozen=True)
-class SpringSpec:
-    """One module's effort sensing: spring stiffness at rest ``k0`` and at full load ``k1`` (N·m/rad),
-    the peak torque it is sized for ``peak`` (N·m), the deflection encoders' ``resolution`` (rad),
-    the hysteresis half-width ``hysteresis`` (rad), the calibration's largest gain error
-    ``gain_error`` (a fraction) and the default noise ``noise`` (N·m, one standard deviation)."""
-
-    k0: float
-    k1: float
-    peak: float
-    resolution: float
-    hysteresis: float
-    gain_error: float
-    noise: float
-
-    def __post_init__(self) -> None:
-        for name in ("k0", "k1", "peak", "resolution"):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
-                raise ValueError(f"SpringSpec.{name} must be finite and > 0, got {getattr(self, name)}")
-        for name in ("hysteresis", "gain_error", "noise"):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
-                raise ValueError(f"SpringSpec.{name} must be finite and ≥ 0, got {getattr(self, name)}")
-        if self.k1 < self.k0:
-            raise ValueError(f"SpringSpec.k1 ({self.k1}) must be ≥ k0 ({self.k0}): the spring stiffens")
-
-    @property
-    def full_deflection(self) -> float:
-        """δ_f = 2 τ_max / (k₀ + k₁): the deflection at the peak torque (rad)."""
-        return 2.0 * self.peak / (self.k0 + self.k1)
-
-
 _X8_INERTIA = (2.46e-4, 3.80e-4, 4.63e-4, 4.44e-5, 2.66e-5, 4.22e-6)
 _X5_INERTIA = (1.5e-4, 2.55e-4, 3.50e-4, 3.41e-5, 1.18e-5, 2.29e-6)
 # Armature: rotor inertia reflected through the gearbox, J_rotor · N² (X8-9 N = 762, X8-16 N = 1462,
@@ -164,4 +134,28 @@ def joint_limits() -> JointLimits:
         acceleration=np.array([a.acceleration for a in ACTUATORS]),
         jerk=np.array([a.jerk for a in ACTUATORS]),
         effort=np.array([a.effort for a in ACTUATORS]),
+    )
+
+
+#: A command crosses the modules' Ethernet and their firmware's cycle: one cycle of the bus each way at
+#: 1 kHz (docs/feel.md).
+ACTUATION_DELAY_S = 0.002
+
+
+def spec() -> ArmSpec:
+    """The kit as an :class:`~robots.arm.ArmSpec`: the modules' gearbox armature and damping, their
+    springs, the bus's delay, the committed URDF; no gripper (the tool is the ball)."""
+    return ArmSpec(
+        name="a2085",
+        label="hebi_a-2085-06",
+        joint_names=JOINT_NAMES,
+        home=tuple(float(v) for v in HOME),
+        ee_frame=EE_FRAME,
+        tool_frame=TOOL_FRAME,
+        tool_radius=TOOL_TIP_RADIUS,
+        urdf=URDF_PATH.read_text(),
+        armature=tuple(a.armature for a in ACTUATORS),
+        damping=tuple(a.damping for a in ACTUATORS),
+        springs=SPRINGS,
+        actuation_delay_s=ACTUATION_DELAY_S,
     )

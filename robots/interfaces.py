@@ -73,7 +73,8 @@ class ArmState:
     ``tau`` is the measured joint torque (N·m; the actuator's effort, or the simulator's applied
     actuator torque). ``wrench`` is the force and torque (N, N·m) that the environment exerts on
     the tool, expressed in the robot base frame at the tool-centre point, ``[f; m]``; NaN when the
-    arm has no wrist sensor.
+    arm has no wrist sensor. ``gripper`` is the gripper's opening, one finger's travel from closed
+    (m); NaN when the arm has none.
     """
 
     t: float = 0.0
@@ -81,6 +82,7 @@ class ArmState:
     dq: np.ndarray = field(default_factory=lambda: _zeros(6))
     tau: np.ndarray = field(default_factory=lambda: _zeros(6))
     wrench: np.ndarray = field(default_factory=lambda: np.full(6, np.nan))
+    gripper: np.ndarray = field(default_factory=lambda: np.full(1, np.nan))
 
 
 @dataclass
@@ -89,12 +91,14 @@ class ArmCommand:
 
     ``tau`` is the joint torque to apply (torque-controlled backends such as MuJoCo) or the
     feed-forward effort (HEBI). ``q`` and ``dq`` are position and velocity set-points for backends
-    that close their own loops (HEBI); NaN means "no set-point".
+    that close their own loops (HEBI); NaN means "no set-point". ``gripper`` is the gripper's command,
+    0 open to 1 closed (NaN: none; an arm without a gripper ignores it).
     """
 
     tau: np.ndarray = field(default_factory=lambda: _zeros(6))
     q: np.ndarray = field(default_factory=lambda: np.full(6, np.nan))
     dq: np.ndarray = field(default_factory=lambda: np.full(6, np.nan))
+    gripper: np.ndarray = field(default_factory=lambda: np.full(1, np.nan))
 
 
 @runtime_checkable

@@ -1,4 +1,6 @@
-"""Load a robot description once: Pinocchio model, coal collision model, limits and frame names."""
+"""Load a robot description once: Pinocchio model, coal collision model, limits, frame names and the
+arm's other facts (:class:`robots.arm.ArmSpec`): the A-2085-06 from its generated URDF, every other arm
+from its URDF + SRDF and data file (:mod:`robots.description`)."""
 
 from __future__ import annotations
 
@@ -6,9 +8,12 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pinocchio as pin
 
 from robots import a2085
+from robots.arm import ArmSpec
+from robots.errors import ConfigurationError
 from robots.limits import JointLimits
 from robots.payload import Payload, with_payload
 
@@ -26,6 +31,8 @@ class RobotModel:
     tool_frame: str
     #: What the model carries at its tool beyond the description (None: nothing).
     payload: Payload | None = None
+    #: The arm's other facts (joints, home, drive, sensing, gripper); None for a bare test model.
+    arm: ArmSpec | None = None
 
     def carrying(self, payload: Payload | None) -> RobotModel:
         """This arm with ``payload`` at its tool (:func:`robots.payload.with_payload`) in its dynamics;
@@ -52,16 +59,46 @@ def load_a2085() -> RobotModel:
     path = a2085.URDF_PATH
     model = pin.buildModelFromUrdf(str(path))
     collision = pin.buildGeomFromUrdf(model, str(path), pin.COLLISION)
-    return RobotModel("a2085", path, model, collision, a2085.joint_limits(), a2085.EE_FRAME, a2085.TOOL_FRAME)
+    limits = a2085.joint_limits()
+    return RobotModel(
+        "a2085", path, model, collision, limits, a2085.EE_FRAME, a2085.TOOL_FRAME, arm=a2085.spec()
+    )
 
 
-ROBOTS = {"a2085": load_a2085}
+def load_described(name: str) -> RobotModel:
+    """An arm from its URDF + SRDF and ``robots/data/<name>.json`` (:mod:`robots.description`); the
+    position, velocity and effort limits are the URDF's, acceleration and jerk the data file's."""
+    from robots.description import data_file, load_spec, reduced_model
+
+    spec, extra = load_spec(name)
+    model, collision = reduced_model(spec)
+    n = model.nq
+    limits = JointLimits(
+        position_lower=model.lowerPositionLimit.copy(),
+        position_upper=model.upperPositionLimit.copy(),
+        velocity=model.velocityLimit.copy(),
+        acceleration=np.array(extra["acceleration"], dtype=float).reshape(n),
+        jerk=np.array(extra["jerk"], dtype=float).reshape(n),
+        effort=model.effortLimit.copy(),
+    )
+    return RobotModel(
+        name, data_file(name), model, collision, limits, spec.ee_frame, spec.tool_frame, arm=spec
+    )
+
+
+def robot_names() -> tuple[str, ...]:
+    """Every arm :func:`load_robot` knows."""
+    from robots.description import described_arms
+
+    return ("a2085", *described_arms())
 
 
 def load_robot(name: str = "a2085") -> RobotModel:
-    """Load a robot by name; ValueError naming the available ones if ``name`` is unknown."""
-    try:
-        loader = ROBOTS[name]
-    except KeyError:
-        raise ValueError(f"unknown robot {name!r}; available: {', '.join(sorted(ROBOTS))}") from None
-    return loader()
+    """Load a robot by name; ConfigurationError (a ValueError) naming the available ones if ``name`` is
+    unknown."""
+    if name == "a2085":
+        return load_a2085()
+    names = robot_names()
+    if name not in names:
+        raise ConfigurationError(f"unknown robot {name!r}; available: {', '.join(names)}")
+    return load_described(name)

@@ -20,9 +20,6 @@ from dataclasses import dataclass
 
 from robots.payload import Payload
 
-#: The default actuation delay (s): one cycle of the modules' bus each way at 1 kHz (docs/feel.md).
-ACTUATION_DELAY_S = 0.002
-
 
 @dataclass(frozen=True)
 class KitSpec:
@@ -30,20 +27,22 @@ class KitSpec:
 
     ``wrist_sensor``: the tool has a force/torque sensor. ``effort_sensing``: efforts are read through
     the modules' springs (else exactly). ``effort_noise``: the efforts' noise (N·m, one number or one per
-    joint; None: each module's own, :data:`robots.a2085.SPRINGS`). ``actuation_delay_s``: how long a
-    written command takes to act (s; rounded to whole control periods). ``payload``: what the tool
-    carries. ``seed``: the noise and the calibration errors.
+    joint; None: each joint's own, :attr:`robots.arm.ArmSpec.springs`). ``actuation_delay_s``: how long
+    a written command takes to act (s; rounded to whole control periods; None: the arm's own,
+    :attr:`robots.arm.ArmSpec.actuation_delay_s`). ``payload``: what the tool carries. ``seed``: the
+    noise and the calibration errors.
     """
 
     wrist_sensor: bool = False
     effort_sensing: bool = True
     effort_noise: float | tuple[float, ...] | None = None
-    actuation_delay_s: float = ACTUATION_DELAY_S
+    actuation_delay_s: float | None = None
     payload: Payload | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.actuation_delay_s) and 0.0 <= self.actuation_delay_s <= 0.1):
+        delay = self.actuation_delay_s
+        if delay is not None and not (math.isfinite(delay) and 0.0 <= delay <= 0.1):
             raise ValueError(f"actuation delay must be within [0, 100] ms, got {self.actuation_delay_s} s")
         noise = self.effort_noise
         if noise is not None:
@@ -56,6 +55,8 @@ class KitSpec:
         """A twin that measures what it does exactly: a wrist sensor, exact efforts, no delay."""
         return cls(wrist_sensor=True, effort_sensing=False, actuation_delay_s=0.0, payload=payload)
 
-    def delay_cycles(self, dt: float) -> int:
-        """The actuation delay in whole control periods of ``dt`` seconds."""
-        return int(round(self.actuation_delay_s / dt))
+    def delay_cycles(self, dt: float, arm_delay_s: float) -> int:
+        """The actuation delay in whole control periods of ``dt`` seconds (``arm_delay_s``, the arm's
+        own, when the kit leaves it open)."""
+        delay = self.actuation_delay_s if self.actuation_delay_s is not None else arm_delay_s
+        return int(round(delay / dt))

@@ -1,10 +1,14 @@
-"""The MuJoCo slave world: the torque-controlled A-2085-06 on a table, with obstacles, as a Backend.
+"""The MuJoCo slave world: a torque-controlled arm on a table, with obstacles and objects, as a Backend.
 
-The arm is ``robots.mujoco_model.arm_spec`` (torque actuators at ± the module torques, gearbox damping
-and armature, the tool force/torque sensor). The scene adds a floor, a table whose top carries the
-arm's base at the base-frame origin (base frame = world frame), and one geom per
-:class:`robots.obstacles.Obstacle`: keep-out obstacles translucent, contact obstacles solid, all with
-the environment collision bits so that they touch the arm but not each other.
+The arm is ``robots.mujoco_model.arm_spec`` of the robot given (the A-2085-06 by default: torque
+actuators at ± the joints' effort limits, the drive's damping and armature, the tool force/torque
+sensor, the gripper's servo if it has one). The scene adds a floor, a table whose top carries the
+arm's base at the base-frame origin (base frame = world frame), one geom per
+:class:`robots.obstacles.Obstacle` (keep-out obstacles translucent, contact obstacles solid, all with
+the environment collision bits so that they touch the arm but not each other) and one free body per
+:class:`sim.objects.SceneObject`, which touches the table, the obstacles, the arm and the other objects
+— except a gripper arm's tool sphere (the point the controller steers sits between the fingers, where
+a grasped object is).
 
 Contact model. Environment geoms take precedence (``priority``) so their parameters decide every
 arm–environment contact: ``solref = (5 ms, 1)`` — a 5 ms time constant, critically damped, the stiffest
@@ -44,13 +48,16 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from robots import a2085
 from robots.errors import ConfigurationError
 from robots.interfaces import ArmCommand, ArmState
+from robots.model import RobotModel, load_robot
 from robots.mujoco_model import (
+    BASE_CONTYPE,
     ENV_CONAFFINITY,
     ENV_CONTYPE,
     FORCE_SENSOR,
+    GRIPPER_ACTUATOR,
+    TABLE_CONAFFINITY,
     TOOL_SITE,
     TORQUE_SENSOR,
     arm_spec,
@@ -60,6 +67,7 @@ from robots.obstacles import Obstacle
 from robots.payload import Payload
 from sim.effort_sensor import SeriesElasticSensor
 from sim.kit import KitSpec
+from sim.objects import SceneObject
 
 CONTACT_SOLREF = (0.005, 1.0)
 CONTACT_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)
@@ -70,9 +78,17 @@ TABLE_RGBA = (0.55, 0.42, 0.3, 1.0)
 FLOOR_RGBA = (0.8, 0.8, 0.8, 1.0)
 #: Ratio of the plausibility bound to the arm's largest static wrench.
 WRENCH_PLAUSIBILITY_FACTOR = 10.0
+#: The shortest lever (m) between an arm's strong joints and its tool in a working pose, for the bound
+#: below: one A-2085-06 link; the other arms' are longer, so their bound is looser, never tighter.
+SHORTEST_LEVER_M = 0.325
+#: Collision bits of objects (they meet the table, obstacles, the arm and each other) and of a gripper
+#: arm's tool sphere (it meets the table and obstacles, not objects).
+OBJECT_CONTYPE, OBJECT_CONAFFINITY = 1 | 8, 1 | 2 | BASE_CONTYPE
+TOOL_CONTYPE, TOOL_CONAFFINITY = 16, 0
+OBJECT_RGBA = (0.9, 0.75, 0.1, 1.0)
 
 
-def max_static_wrench(effort: np.ndarray, lever: float = a2085.LINK_EXTENSION) -> tuple[float, float]:
+def max_static_wrench(effort: np.ndarray, lever: float = SHORTEST_LEVER_M) -> tuple[float, float]:
     """The largest static force (N) and torque (N·m) the arm can hold at the tool, as a bound:
 
         F_max = max_i τ_max,i / lever,   M_max = max_i τ_max,i
@@ -135,7 +151,7 @@ def _mujoco_size(obstacle: Obstacle) -> list[float]:
 
 def _env_geom(body: mujoco.MjsBody, name: str, rgba: tuple[float, ...]) -> mujoco.MjsGeom:
     geom = body.add_geom(name=name)
-    geom.contype, geom.conaffinity = ENV_CONTYPE, ENV_CONAFFINITY
+    geom.contype, geom.conaffinity = ENV_CONTYPE, ENV_CONAFFINITY | TOOL_CONTYPE
     geom.priority = 1
     geom.solref = CONTACT_SOLREF
     geom.solimp = CONTACT_SOLIMP
@@ -149,13 +165,21 @@ def scene_spec(
     timestep: float = 0.001,
     table: Table | None = None,
     payload: Payload | None = None,
+    robot: RobotModel | None = None,
+    objects: Sequence[SceneObject] = (),
 ) -> mujoco.MjSpec:
-    """The arm on its table with a floor, a light and ``obstacles`` (geoms named ``obstacle/<name>``),
-    its tool carrying ``payload`` (a body ``payload`` with the payload's mass and inertia, no geometry)."""
+    """``robot`` (default the A-2085-06) on its table with a floor, a light, ``obstacles`` (geoms named
+    ``obstacle/<name>``) and ``objects`` (free bodies named ``object/<name>``), its tool carrying
+    ``payload`` (a body ``payload`` with the payload's mass and inertia, no geometry)."""
     table = table if table is not None else Table()
-    spec = arm_spec(timestep)
+    robot = robot if robot is not None else load_robot()
+    spec = arm_spec(robot, timestep)
+    tool = spec.body(robot.arm.tool_frame)
+    if robot.arm.gripper is not None:
+        for geom in tool.geoms:
+            geom.contype, geom.conaffinity = TOOL_CONTYPE, TOOL_CONAFFINITY
     if payload is not None and payload.mass > 0.0:
-        body = spec.body(a2085.TOOL_FRAME).add_body(name="payload")
+        body = tool.add_body(name="payload")
         body.ipos = list(payload.com)
         body.mass = payload.mass
         body.inertia = [0.4 * payload.mass * payload.radius**2] * 3
@@ -170,6 +194,7 @@ def scene_spec(
     top.type = mujoco.mjtGeom.mjGEOM_BOX
     top.size = [table.size_x / 2, table.size_y / 2, table.height / 2]
     top.pos = [table.center_x, table.center_y, -table.height / 2]
+    top.conaffinity = TABLE_CONAFFINITY | TOOL_CONTYPE
     names = set()
     for obstacle in obstacles:
         if obstacle.name in names:
@@ -184,7 +209,29 @@ def scene_spec(
         quat = np.zeros(4)
         mujoco.mju_mat2Quat(quat, np.ascontiguousarray(obstacle.rotation).reshape(-1))
         geom.quat = quat
+    for item in objects:
+        add_object(spec, item)
     return spec
+
+
+def add_object(spec: mujoco.MjSpec, item: SceneObject) -> None:
+    """``item`` as a free body ``object/<name>`` (:mod:`sim.objects`): its geom's density gives the mass
+    (MuJoCo's inertia of the uniform solid), its friction the sliding coefficient."""
+    body = spec.worldbody.add_body(name=f"object/{item.name}", pos=list(item.pos))
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(item.rotation).reshape(-1))
+    body.quat = quat
+    body.add_freejoint(name=f"object/{item.name}")
+    geom = body.add_geom(name=f"object/{item.name}")
+    geom.type = _SHAPES[item.shape]
+    geom.size = item.mujoco_size
+    geom.density = item.mass_kg / item.volume
+    geom.friction = [item.friction, 0.005, 0.0001]
+    geom.contype, geom.conaffinity = OBJECT_CONTYPE, OBJECT_CONAFFINITY
+    geom.condim = 4  # torsional friction: a pinched object does not spin about the fingers' axis
+    geom.solref = CONTACT_SOLREF
+    geom.solimp = CONTACT_SOLIMP
+    geom.rgba = OBJECT_RGBA
 
 
 class MujocoWorld:
@@ -194,7 +241,10 @@ class MujocoWorld:
     = control_dt / substeps). ``kit`` is the hardware (:class:`sim.kit.KitSpec`; None: the real kit,
     without a wrist sensor). ``wrench_noise`` adds zero-mean Gaussian noise (std, N and N·m) to a wrist
     sensor's reading, off by default. ``viewer`` opens MuJoCo's passive viewer when a display exists
-    (``DISPLAY`` set), otherwise it is ignored.
+    (``DISPLAY`` set), otherwise it is ignored. ``robot`` is the arm (default the A-2085-06) and
+    ``objects`` the free bodies on the table; their poses are :attr:`object_pos` / :attr:`object_rot`
+    after every step (k × 3 and k × 9, base frame). An arm with a gripper takes
+    :attr:`robots.interfaces.ArmCommand.gripper` and reports its opening in ``ArmState.gripper``.
     """
 
     def __init__(
@@ -208,6 +258,8 @@ class MujocoWorld:
         wrench_limit: tuple[float, float] | None = None,
         seed: int = 0,
         viewer: bool = False,
+        robot: RobotModel | None = None,
+        objects: Sequence[SceneObject] = (),
     ) -> None:
         if not (math.isfinite(control_dt) and control_dt > 0):
             raise ValueError(f"control_dt must be a positive number of seconds, got {control_dt}")
@@ -216,20 +268,40 @@ class MujocoWorld:
         if not (math.isfinite(wrench_noise) and wrench_noise >= 0):
             raise ValueError(f"wrench_noise must be finite and ≥ 0, got {wrench_noise}")
         self.kit = kit = kit if kit is not None else KitSpec()
+        self.robot = robot = robot if robot is not None else load_robot()
+        arm = robot.arm
         self.obstacles = tuple(obstacles)
-        self.model = scene_spec(self.obstacles, control_dt / substeps, table, kit.payload).compile()
+        self.objects = tuple(objects)
+        self.model = scene_spec(
+            self.obstacles, control_dt / substeps, table, kit.payload, robot, self.objects
+        ).compile()
         self.data = mujoco.MjData(self.model)
         self._dt = float(control_dt)
         self.substeps = substeps
         m = self.model
-        n = m.nu
+        n = arm.dof
         self.n = n
         self.counters = WorldCounters()
-        self.state = ArmState(q=np.zeros(n), dq=np.zeros(n), tau=np.zeros(n), wrench=np.full(6, np.nan))
-        self._ctrl_low = m.actuator_ctrlrange[:, 0].copy()
-        self._ctrl_high = m.actuator_ctrlrange[:, 1].copy()
-        self._qadr = np.array([m.jnt_qposadr[m.actuator_trnid[i, 0]] for i in range(n)])
-        self._dofadr = np.array([m.jnt_dofadr[m.actuator_trnid[i, 0]] for i in range(n)])
+        self.state = ArmState(
+            q=np.zeros(n),
+            dq=np.zeros(n),
+            tau=np.zeros(n),
+            wrench=np.full(6, np.nan),
+            gripper=np.full(1, np.nan),
+        )
+        actuators = [m.actuator(name).id for name in arm.joint_names]
+        self._ctrl_low = m.actuator_ctrlrange[actuators, 0].copy()
+        self._ctrl_high = m.actuator_ctrlrange[actuators, 1].copy()
+        self._qadr = np.array([m.jnt_qposadr[m.actuator_trnid[i, 0]] for i in actuators])
+        self._dofadr = np.array([m.jnt_dofadr[m.actuator_trnid[i, 0]] for i in actuators])
+        self.gripper = arm.gripper
+        self._gripper_actuator = m.actuator(GRIPPER_ACTUATOR).id if arm.gripper is not None else -1
+        self._gripper_qadr = (
+            int(m.jnt_qposadr[m.joint(arm.gripper.joints[0]).id]) if arm.gripper is not None else -1
+        )
+        self._object_bodies = np.array([m.body(f"object/{o.name}").id for o in self.objects], dtype=int)
+        self.object_pos = np.zeros((len(self.objects), 3))
+        self.object_rot = np.zeros((len(self.objects), 9))
         self._tool_site = m.site(TOOL_SITE).id
         self._tool_body = m.site_bodyid[self._tool_site]
         self._force_adr = m.sensor_adr[m.sensor(FORCE_SENSOR).id]
@@ -242,19 +314,20 @@ class MujocoWorld:
         self._rng = np.random.default_rng(seed)
         self._noise = np.zeros(6)
         self.effort_sensor = (
-            SeriesElasticSensor(a2085.SPRINGS, kit.effort_noise, seed=kit.seed)
-            if kit.effort_sensing
-            else None
+            SeriesElasticSensor(arm.springs, kit.effort_noise, seed=kit.seed) if kit.effort_sensing else None
         )
         # The command of each of the last delay + 1 periods, by period: the one written in period k acts
-        # in period k + delay, and a period without a write repeats the one before.
-        self._delay = kit.delay_cycles(self._dt)
-        self._queue = np.zeros((self._delay + 1, n))
+        # in period k + delay, and a period without a write repeats the one before (column n: the
+        # gripper's set-point, where there is one).
+        self._delay = kit.delay_cycles(self._dt, arm.actuation_delay_s)
+        self._queue = np.zeros((self._delay + 1, n + 1))
+        self._gripper_open = arm.gripper.open_m if arm.gripper is not None else 0.0
         self._steps = 0  # periods stepped since reset
         self._armature = m.dof_armature[self._dofadr].copy()
         self._link_torque = np.zeros(n)
-        arm_bodies = set(range(1, m.nbody))
+        arm_bodies = set(range(1, m.nbody)) - set(self._object_bodies.tolist())
         self.arm_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] in arm_bodies])
+        self._arm_geom_set = {int(g) for g in self.arm_geoms}
         self.tool_geoms = np.array([g for g in self.arm_geoms if m.geom_bodyid[g] == self._tool_body])
         self.obstacle_geoms = np.array([m.geom(f"obstacle/{o.name}").id for o in self.obstacles], dtype=int)
         self._distances = np.zeros(len(self.obstacles))
@@ -272,8 +345,8 @@ class MujocoWorld:
         d = self.data
         self._qpos = _consecutive_view(d.qpos, self._qadr)
         self._qvel = _consecutive_view(d.qvel, self._dofadr)
-        self._ctrl = d.ctrl
-        self._actuator_force = d.actuator_force
+        self._ctrl = d.ctrl[:n]
+        self._actuator_force = d.actuator_force[:n]
         self._qfrc_passive = _consecutive_view(d.qfrc_passive, self._dofadr)
         self._qacc = _consecutive_view(d.qacc, self._dofadr)
         self._tool_xmat = d.site_xmat[self._tool_site]
@@ -301,11 +374,16 @@ class MujocoWorld:
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[self._qadr] = q0
         self.data.qvel[self._dofadr] = dq0
+        if self.gripper is not None:  # every finger open (the others follow the first)
+            for name in self.gripper.joints:
+                self.data.qpos[self.model.jnt_qposadr[self.model.joint(name).id]] = self._gripper_open
         mujoco.mj_forward(self.model, self.data)
-        self._queue[:] = self.data.qfrc_bias[self._dofadr]
+        self._queue[:, : self.n] = self.data.qfrc_bias[self._dofadr]
+        self._queue[:, self.n] = self._gripper_open
         self._steps = 0
-        self._ctrl[:] = self._queue[0]  # the state read at reset is the held one
+        self._apply(self._queue[0])  # the state read at reset is the held one
         mujoco.mj_forward(self.model, self.data)
+        self._update_objects()
         if self.effort_sensor is not None:
             self.effort_sensor.reset(self._transmitted_torque())
         return self.read()
@@ -324,6 +402,8 @@ class MujocoWorld:
         s.dq[:] = self._qvel if self._qvel is not None else d.qvel[self._dofadr]
         torque = self._transmitted_torque()
         s.tau[:] = torque if self.effort_sensor is None else self.effort_sensor.read(torque)
+        if self.gripper is not None:
+            s.gripper[0] = d.qpos[self._gripper_qadr]
         wrench = s.wrench
         if not self.kit.wrist_sensor:
             return s
@@ -341,13 +421,17 @@ class MujocoWorld:
     def write(self, command: ArmCommand) -> None:
         """Apply ``command.tau`` (clipped to the actuator range) for one period, once the actuation delay
         has passed (:attr:`kit`); a non-finite torque is rejected, counted, and replaced by the
-        bias-force hold (module docstring)."""
+        bias-force hold (module docstring). The gripper's command (0 open, 1 closed) becomes its servo's
+        set-point after the same delay; a non-finite one keeps the last."""
         tau = command.tau
         if getattr(tau, "shape", None) != (self.n,):
             raise ValueError(
                 f"ArmCommand.tau must have shape ({self.n},), got {getattr(tau, 'shape', tau)!r}"
             )
-        ctrl = self._queue[self._steps % len(self._queue)]
+        row = self._queue[self._steps % len(self._queue)]
+        if self.gripper is not None and math.isfinite(command.gripper[0]):
+            row[self.n] = self.gripper.opening(float(command.gripper[0]))
+        ctrl = row[: self.n]
         values = tau.tolist()
         if not math.isfinite(sum(values)):
             self.counters.rejected_commands += 1
@@ -365,13 +449,26 @@ class MujocoWorld:
         delay ago (this period's without a delay)."""
         m, d = self.model, self.data
         queue, k = self._queue, self._steps
-        self._ctrl[:] = queue[(k - self._delay) % len(queue)]
+        self._apply(queue[(k - self._delay) % len(queue)])
         for _ in range(self.substeps):
             mujoco.mj_step(m, d)
         queue[(k + 1) % len(queue)] = queue[k % len(queue)]
         self._steps = k + 1
+        self._update_objects()
         if self._viewer is not None and self._viewer.is_running():
             self._viewer.sync()
+
+    def _apply(self, row: np.ndarray) -> None:
+        """Set MuJoCo's controls from a queued row: the arm's torques and the gripper's set-point."""
+        self._ctrl[:] = row[: self.n]
+        if self._gripper_actuator >= 0:
+            self.data.ctrl[self._gripper_actuator] = row[self.n]
+
+    def _update_objects(self) -> None:
+        """Refill :attr:`object_pos` and :attr:`object_rot` from the bodies' poses."""
+        if len(self._object_bodies):
+            self.object_pos[:] = self.data.xpos[self._object_bodies]
+            self.object_rot[:] = self.data.xmat[self._object_bodies]
 
     def close(self) -> None:
         """Stop commanding (zero torque) and close the viewer if one is open."""
@@ -443,13 +540,16 @@ class MujocoWorld:
         return self.contact_wrench()[:3]
 
     def arm_contacts(self) -> int:
-        """Number of active contacts between any arm geom except the tool and the environment."""
+        """Number of active contacts between any arm geom except the tool and the environment (objects
+        included: a finger holding one touches it)."""
         m, d = self.model, self.data
-        tool = self._tool_body
+        tool, arm = self._tool_body, self._arm_geom_set
         count = 0
         for i in range(d.ncon):
             c = d.contact[i]
-            if tool not in (m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]):
+            if tool not in (m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]) and (
+                c.geom1 in arm or c.geom2 in arm
+            ):
                 count += 1
         return count
 
@@ -465,13 +565,16 @@ class MujocoWorld:
         table. The message names ``subject``, the surface and the depth, and ends with ``remedy``."""
         m, d = self.model, self.data
         moving = [int(g) for g in self.arm_geoms if m.body_weldid[m.geom_bodyid[g]] != 0]
+        # the links turned by the first joint alone stand on the table (robots.mujoco_model)
+        above = [g for g in moving if m.geom_contype[g] != BASE_CONTYPE]
         surfaces = [
-            (f"obstacle {o.name!r}", int(g)) for o, g in zip(self.obstacles, self.obstacle_geoms, strict=True)
+            (f"obstacle {o.name!r}", int(g), moving)
+            for o, g in zip(self.obstacles, self.obstacle_geoms, strict=True)
         ]
         if table:
-            surfaces.append(("the table", m.geom("table").id))
-        for label, surface in surfaces:
-            depth = -min(mujoco.mj_geomDistance(m, d, g, surface, 1.0, self._fromto) for g in moving)
+            surfaces.append(("the table", m.geom("table").id, above))
+        for label, surface, geoms in surfaces:
+            depth = -min(mujoco.mj_geomDistance(m, d, g, surface, 1.0, self._fromto) for g in geoms)
             if depth > max_penetration:
                 raise StartInsideObstacleError(
                     f"{subject} puts the arm {1e3 * depth:.1f} mm inside {label}; "
