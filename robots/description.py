@@ -19,8 +19,9 @@ effort sensing, the actuation delay, the gripper, and controller settings. Data 
 
 One text, :attr:`ArmSpec.urdf`, is what both Pinocchio and MuJoCo load: the URDF with its
 ``package://`` paths made absolute and a ``tool_tip`` link (the tool sphere) fixed where the data file
-puts it. Pinocchio's model is then reduced to the driven joints, the gripper's fingers locked open;
-meshes become their convex hulls (what MuJoCo collides too), so a distance is one GJK call.
+puts it, every collision mesh replaced by its enclosing box (:mod:`robots.hulls`: the IK's dampers
+work on primitives). Pinocchio's model is then reduced to
+the driven joints, the gripper's fingers locked open.
 
 An arm the controller cannot drive is refused in one line naming the arm and the link or joint: a
 driven joint without an effort limit, or a moving link without an inertia (a URDF drawn for display).
@@ -35,12 +36,12 @@ from importlib import metadata, resources
 from pathlib import Path
 from typing import Any
 
-import coal
 import numpy as np
 import pinocchio as pin
 
 from robots.arm import ArmSpec, GripperSpec
 from robots.errors import ConfigurationError
+from robots.hulls import box_urdf, enclosing_box, stl_vertices
 from robots.springs import SpringSpec, torque_sensor
 
 #: The tool link appended to every described arm.
@@ -122,6 +123,25 @@ def with_tool(text: str, parent: str, xyz: tuple[float, ...], radius: float) -> 
     return text[:end] + tool + text[end:]
 
 
+def meshes_as_boxes(urdf: ET.Element) -> None:
+    """Replace every mesh ``<collision>`` of ``urdf`` (in place) by its enclosing box
+    (:mod:`robots.hulls`), in the link's frame: the mesh's scale and origin applied first."""
+    for link in urdf.findall("link"):
+        for collision in list(link.findall("collision")):
+            mesh = collision.find("geometry/mesh")
+            if mesh is None:
+                continue
+            scale = np.array([float(v) for v in mesh.get("scale", "1 1 1").split()])
+            origin = collision.find("origin")
+            xyz = np.array(
+                [float(v) for v in (origin.get("xyz", "0 0 0") if origin is not None else "0 0 0").split()]
+            )
+            rpy = [float(v) for v in (origin.get("rpy", "0 0 0") if origin is not None else "0 0 0").split()]
+            box = enclosing_box(stl_vertices(Path(mesh.get("filename"))) * scale)
+            link.remove(collision)
+            link.append(ET.fromstring(box_urdf(box, pin.rpy.rpyToMatrix(*rpy), xyz)))
+
+
 def srdf_state(srdf: ET.Element, state: str, joints: tuple[str, ...], name: str) -> tuple[float, ...]:
     """The driven joints' values in the SRDF's group state ``state``."""
     for element in srdf.findall("group_state"):
@@ -169,6 +189,8 @@ def load_spec(name: str) -> tuple[ArmSpec, dict[str, Any]]:
     joints = tuple(data["joints"])
     urdf = ET.fromstring(urdf_text)
     check_drivable(urdf, joints, name)
+    meshes_as_boxes(urdf)
+    urdf_text = ET.tostring(urdf, encoding="unicode")
     by_name = {j.get("name"): j for j in urdf.findall("joint")}
     effort = np.array([float(by_name[j].find("limit").get("effort")) for j in joints])
     tool = data["tool"]
@@ -212,10 +234,6 @@ def reduced_model(spec: ArmSpec) -> tuple[pin.Model, pin.GeometryModel]:
     collision model, meshes as their convex hulls."""
     full = pin.buildModelFromXML(spec.urdf)
     geometry = pin.buildGeomFromUrdfString(full, spec.urdf, pin.COLLISION)
-    for geom in geometry.geometryObjects:
-        if isinstance(geom.geometry, coal.BVHModelBase):  # a mesh: its convex hull
-            geom.geometry.buildConvexHull(True, "Qt")
-            geom.geometry = geom.geometry.convex
     keep = set(spec.joint_names)
     lock_ids = [i for i in range(1, full.njoints) if full.names[i] not in keep]
     q = pin.neutral(full)

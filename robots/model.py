@@ -5,6 +5,7 @@ from its URDF + SRDF and data file (:mod:`robots.description`)."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -84,6 +85,19 @@ def load_described(name: str) -> RobotModel:
     return RobotModel(
         name, data_file(name), model, collision, limits, spec.ee_frame, spec.tool_frame, arm=spec
     )
+
+
+@functools.cache
+def arm_facts(name: str) -> ArmSpec:
+    """The arm ``name``'s :class:`~robots.arm.ArmSpec` alone (no Pinocchio model built), read once: what a
+    scenario's parser checks a start pose against."""
+    if name == "a2085":
+        return a2085.spec()
+    if name not in robot_names():
+        raise ConfigurationError(f"unknown robot {name!r}; available: {', '.join(robot_names())}")
+    from robots.description import load_spec
+
+    return load_spec(name)[0]
 
 
 def robot_names() -> tuple[str, ...]:

@@ -25,6 +25,10 @@ class Obstacle:
     ``known`` and ``model_offset`` say what the controller is told of it: nothing (``known=False``: it is
     in the world only), or the obstacle displaced by ``model_offset`` (m, a model error). The world
     always holds it where it is (:func:`as_modelled` gives the controller's copy).
+
+    ``mount``: the surface the arm's base stands on (the table). The links the first joint alone turns,
+    about its axis normal to the mount, keep their height over it, so they are not kept off it (a base
+    housing sits on its table; a conservative collision model's may even reach into it).
     """
 
     name: str
@@ -35,6 +39,7 @@ class Obstacle:
     contact: bool = False
     known: bool = True
     model_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    mount: bool = False
 
     def __post_init__(self) -> None:
         if not self.name:

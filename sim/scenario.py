@@ -61,12 +61,13 @@ from typing import Any
 
 import numpy as np
 
-from robots import a2085
 from robots.errors import ConfigurationError
+from robots.model import arm_facts, load_robot
 from robots.numerics.rotations import ROTATION_TOLERANCE, rotation_defect
 from robots.obstacles import Obstacle
 from robots.payload import Payload
-from sim.kit import ACTUATION_DELAY_S, KitSpec
+from sim.kit import KitSpec
+from sim.objects import OBJECT_SHAPES, SceneObject
 from sim.touch_sim import Waypoint
 
 #: The packaged default scenario.
@@ -99,17 +100,26 @@ Matrix3 = tuple[Vector3, Vector3, Vector3]
 
 @dataclass(frozen=True)
 class RobotSpec:
-    """``q0``: the slave's initial joint configuration (rad); the twin's hardware (module docstring):
-    ``wrist_sensor``, ``effort_noise_nm`` (None: each module's own), ``actuation_delay_ms``, the payload
-    ``payload_kg`` at ``payload_com_m`` (tool frame) and whether the controller is told of it."""
+    """``model``: the arm (:func:`robots.model.load_robot`'s name); ``q0``: the slave's initial joint
+    configuration (rad; None: the arm's home); the twin's hardware (module docstring): ``wrist_sensor``,
+    ``effort_noise_nm`` (None: each joint's own), ``actuation_delay_ms`` (None: the arm's own), the
+    payload ``payload_kg`` at ``payload_com_m`` (tool frame) and whether the controller is told of it."""
 
-    q0: tuple[float, ...] = tuple(float(v) for v in a2085.HOME)
+    q0: tuple[float, ...] | None = None
     wrist_sensor: bool = False
     effort_noise_nm: float | tuple[float, ...] | None = None
-    actuation_delay_ms: float = 1e3 * ACTUATION_DELAY_S
+    actuation_delay_ms: float | None = None
     payload_kg: float = 0.0
     payload_com_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     payload_known: bool = True
+    model: str = "a2085"
+
+    def __post_init__(self) -> None:
+        arm = arm_facts(self.model)
+        if self.q0 is None:
+            object.__setattr__(self, "q0", arm.home)
+        if self.actuation_delay_ms is None:
+            object.__setattr__(self, "actuation_delay_ms", 1e3 * arm.actuation_delay_s)
 
     @property
     def payload(self) -> Payload | None:
@@ -134,6 +144,7 @@ class RobotSpec:
     def to_dict(self) -> dict[str, Any]:
         noise = self.effort_noise_nm
         return {
+            "model": self.model,
             "q0": list(self.q0),
             "wrist_sensor": self.wrist_sensor,
             **(
@@ -191,6 +202,7 @@ class Scenario:
     retarget: RetargetSpec = field(default_factory=RetargetSpec)
     obstacles: tuple[Obstacle, ...] = ()
     network: NetworkSpec = field(default_factory=NetworkSpec)
+    objects: tuple[SceneObject, ...] = ()
     controller: dict[str, Any] = field(default_factory=dict)
 
     def __eq__(self, other: object) -> bool:
@@ -202,7 +214,7 @@ class Scenario:
         top = _mapping(
             data,
             "scenario",
-            ("duration", "robot", "master", "retarget", "obstacles", "network", "controller"),
+            ("duration", "robot", "master", "retarget", "obstacles", "objects", "network", "controller"),
         )
         controller = top.get("controller", {})
         if not isinstance(controller, dict):
@@ -210,12 +222,18 @@ class Scenario:
         duration = _number(top.get("duration", DEFAULT_DURATION), "duration", minimum=0.0, strict=True)
         if duration > MAX_DURATION_S:
             raise ScenarioError(f"duration must be ≤ {MAX_DURATION_S:.0f} s (24 h), got {duration:g}")
+        robot = _robot(top.get("robot", {}))
+        placed = [
+            e for key in ("obstacles", "objects") for e in top.get(key, []) or [] if isinstance(e, dict)
+        ]
+        start = tool_start(robot) if any("relative_to" in e for e in placed) else None
         return cls(
             duration=duration,
-            robot=_robot(top.get("robot", {})),
+            robot=robot,
             master=_master(top.get("master", {})),
             retarget=_retarget(top.get("retarget", {})),
-            obstacles=parse_obstacles(top.get("obstacles", [])),
+            obstacles=parse_obstacles(top.get("obstacles", []), start),
+            objects=parse_objects(top.get("objects", []), start),
             network=_network(top.get("network", {})),
             controller=json.loads(json.dumps(controller)),  # a deep, JSON-clean copy
         )
@@ -245,6 +263,18 @@ class Scenario:
                     "model_offset": o.model_offset.tolist(),
                 }
                 for o in self.obstacles
+            ],
+            "objects": [
+                {
+                    "name": o.name,
+                    "type": o.shape,
+                    "size": o.size.tolist(),
+                    "pos": o.pos.tolist(),
+                    "mass_kg": o.mass_kg,
+                    "friction": o.friction,
+                    "rotation": o.rotation.tolist(),
+                }
+                for o in self.objects
             ],
             "network": {
                 "delay_ms": self.network.delay_ms,
@@ -282,13 +312,21 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
 
 
 def _robot(data: Any) -> RobotSpec:
-    keys = ("q0", "wrist_sensor", "effort_noise_nm", "actuation_delay_ms", "payload_kg", "payload_com_m",
-            "payload_known")  # fmt: skip
+    keys = ("model", "q0", "wrist_sensor", "effort_noise_nm", "actuation_delay_ms", "payload_kg",
+            "payload_com_m", "payload_known")  # fmt: skip
     block = _mapping(data, "robot", keys)
     values: dict[str, Any] = {}
+    model = block.get("model", "a2085")
+    if not isinstance(model, str):
+        raise ScenarioError(f"robot.model must be an arm's name, got {model!r}")
+    try:
+        dof = arm_facts(model).dof
+    except ConfigurationError as error:
+        raise ScenarioError(f"robot.model: {error}") from None
+    values["model"] = model
     if "q0" in block:
-        q0 = _vector(block["q0"], "robot.q0", len(a2085.JOINT_NAMES))
-        limits = a2085.joint_limits()
+        q0 = _vector(block["q0"], "robot.q0", dof)
+        limits = load_robot(model).limits
         for i, value in enumerate(q0):
             if not limits.position_lower[i] <= value <= limits.position_upper[i]:
                 raise ScenarioError(
@@ -302,7 +340,7 @@ def _robot(data: Any) -> RobotSpec:
     if "effort_noise_nm" in block:
         raw = block["effort_noise_nm"]
         noise = (
-            _vector(raw, "robot.effort_noise_nm", len(a2085.JOINT_NAMES))
+            _vector(raw, "robot.effort_noise_nm", dof)
             if isinstance(raw, list | tuple)
             else (_number(raw, "robot.effort_noise_nm", minimum=0.0),)
         )
@@ -379,9 +417,71 @@ def _retarget(data: Any) -> RetargetSpec:
     )
 
 
-def parse_obstacles(data: Any) -> tuple[Obstacle, ...]:
+def _place(entry: dict[str, Any], name: str, tool_start: np.ndarray | None) -> np.ndarray:
+    """An entry's ``pos`` in the base frame: as given, or (``"relative_to": "tool_start"``) an offset from
+    the tool point at the start configuration (base axes), so that one scenario serves every arm."""
+    pos = np.array(_vector(entry["pos"], f"{name}.pos", 3))
+    relative = entry.get("relative_to")
+    if relative is None:
+        return pos
+    if relative != "tool_start":
+        raise ScenarioError(f'{name}.relative_to must be "tool_start", got {relative!r}')
+    if tool_start is None:
+        raise ScenarioError(
+            f"{name}.relative_to: the tool's start is not known here (give pos in the base frame)"
+        )
+    return tool_start + pos
+
+
+def tool_start(robot: RobotSpec) -> np.ndarray:
+    """The tool point at the robot's start configuration ``q0`` (m, base frame)."""
+    import pinocchio as pin
+
+    model = load_robot(robot.model)
+    data = model.model.createData()
+    pin.framesForwardKinematics(model.model, data, np.array(robot.q0))
+    return data.oMf[model.frame_id(model.tool_frame)].translation.copy()
+
+
+def parse_objects(data: Any, start: np.ndarray | None = None) -> tuple[SceneObject, ...]:
+    """An ``objects`` list (the module docstring) as :class:`sim.objects.SceneObject`; ScenarioError naming
+    the entry and field. ``start`` is the tool's start point that ``relative_to`` refers to."""
+    if not isinstance(data, list):
+        raise ScenarioError(f"objects must be a list, got {type(data).__name__}")
+    objects: list[SceneObject] = []
+    for i, item in enumerate(data):
+        name = f"objects[{i}]"
+        entry = _mapping(item, name, ("name", "type", "size", "pos", "mass_kg", "friction", "rotation",
+                                      "relative_to"))  # fmt: skip
+        for key in ("name", "type", "size", "pos", "mass_kg"):
+            if key not in entry:
+                raise ScenarioError(f"{name}.{key} is required")
+        label = entry["name"]
+        if not isinstance(label, str) or not label or label in {o.name for o in objects}:
+            raise ScenarioError(f"{name}.name must be a non-empty string no other object has, got {label!r}")
+        shape = entry["type"]
+        if shape not in OBJECT_SHAPES:
+            raise ScenarioError(f"{name}.type must be one of {sorted(OBJECT_SHAPES)}, got {shape!r}")
+        size = _vector(entry["size"], f"{name}.size", OBJECT_SHAPES[shape])
+        if any(v <= 0 for v in size):
+            raise ScenarioError(f"{name}.size must be positive (m), got {list(size)}")
+        mass = _number(entry["mass_kg"], f"{name}.mass_kg", minimum=0.0, strict=True)
+        if mass > MAX_PAYLOAD_KG:
+            raise ScenarioError(f"{name}.mass_kg must be ≤ {MAX_PAYLOAD_KG:.0f} kg, got {mass}")
+        friction = _number(entry.get("friction", 1.0), f"{name}.friction", minimum=0.0, strict=True)
+        rotation = _rotation(entry["rotation"], f"{name}.rotation") if "rotation" in entry else np.eye(3)
+        objects.append(
+            SceneObject(
+                label, shape, np.array(size), _place(entry, name, start), mass, friction, np.array(rotation)
+            )
+        )
+    return tuple(objects)
+
+
+def parse_obstacles(data: Any, start: np.ndarray | None = None) -> tuple[Obstacle, ...]:
     """An ``obstacles`` list (the format in the module docstring) as Obstacles; ScenarioError naming
-    the entry and field. Shared with the real arm's config file (wbc.runtime.arm_config)."""
+    the entry and field. Shared with the real arm's config file (wbc.runtime.arm_config). ``start`` is
+    the tool's start point that ``relative_to`` refers to (None: not known, refused)."""
     if not isinstance(data, list):
         raise ScenarioError(f"obstacles must be a list, got {type(data).__name__}")
     obstacles: list[Obstacle] = []
@@ -389,7 +489,9 @@ def parse_obstacles(data: Any) -> tuple[Obstacle, ...]:
     for i, item in enumerate(data):
         name = f"obstacles[{i}]"
         entry = _mapping(
-            item, name, ("name", "type", "pos", "size", "rotation", "contact", "known", "model_offset")
+            item,
+            name,
+            ("name", "type", "pos", "size", "rotation", "contact", "known", "model_offset", "relative_to"),
         )
         for key in ("name", "type", "pos", "size"):
             if key not in entry:
@@ -414,7 +516,7 @@ def parse_obstacles(data: Any) -> tuple[Obstacle, ...]:
             Obstacle(
                 name=label,
                 shape=shape,
-                pos=np.array(_vector(entry["pos"], f"{name}.pos", 3)),
+                pos=_place(entry, name, start),
                 size=np.array(size),
                 rotation=np.array(rotation),
                 contact=contact,

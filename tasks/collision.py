@@ -120,13 +120,17 @@ def _joint_reach(model: pin.Model, geoms) -> np.ndarray:
 
 
 def self_collision_pairs(robot: RobotModel, min_joint_gap: int = 2) -> list[tuple[int, int]]:
-    """Robot geom index pairs whose bodies are at least ``min_joint_gap`` joints apart."""
+    """Robot geom index pairs whose bodies are at least ``min_joint_gap`` joints apart, less the link
+    pairs the arm's SRDF says never collide (:attr:`robots.arm.ArmSpec.disabled_pairs`)."""
     geoms = robot.collision_model.geometryObjects
+    disabled = robot.arm.disabled_pairs if robot.arm is not None else frozenset()
+    link = [robot.model.frames[g.parentFrame].name for g in geoms]
     return [
         (i, j)
         for i in range(len(geoms))
         for j in range(i + 1, len(geoms))
         if _joint_gap(robot.model, geoms[i].parentJoint, geoms[j].parentJoint) >= min_joint_gap
+        and frozenset((link[i], link[j])) not in disabled
     ]
 
 
@@ -178,6 +182,8 @@ class CollisionAvoidance:
             for g, geom in enumerate(robot_geoms):
                 if geom.parentJoint == 0 or (obstacle.contact and geom.parentFrame == tool_frame):
                     continue  # a fixed base geom cannot move away; the tool tip may touch a contact obstacle
+                if obstacle.mount and list(model.supports[geom.parentJoint]) == [0, 1]:
+                    continue  # turned by the first joint alone, it stands on its mount (Obstacle.mount)
                 pairs.append((g, index))
         if not pairs:
             raise ValueError("CollisionAvoidance: no collision pairs (no self-collision and no obstacles)")

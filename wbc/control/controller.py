@@ -55,6 +55,7 @@ from tasks import (
 )
 from wbc.control.approach import ApproachLaw
 from wbc.control.contact_guard import ContactGuard
+from wbc.control.gripper import GripperCommand
 from wbc.control.reference import BRAKE_JERK_TIME, JointReference
 from wbc.control.reflection import ContactEstimator
 from wbc.control.settings import ControllerSettings
@@ -124,9 +125,22 @@ class CycleOutput:
     #: Time in each stage (µs): retarget, IK, joint reference, torque layer, force reflection.
     stage_us: np.ndarray = field(default_factory=lambda: np.zeros(len(STAGES)))
 
+    #: The gripper's command, 0 open to 1 closed (NaN: the arm has none), as in ``command.gripper``.
+    gripper: np.ndarray = field(default_factory=lambda: np.full(1, np.nan))
+
     @property
     def engaged(self) -> bool:
         return bool(self.flags[0])
+
+    @classmethod
+    def for_joints(cls, n: int) -> CycleOutput:
+        """An output for an arm of ``n`` joints (the command's gripper entry is :attr:`gripper`)."""
+        out = cls(
+            command=ArmCommand(tau=np.zeros(n), q=np.full(n, np.nan), dq=np.full(n, np.nan)),
+            acceleration_limit=np.zeros(n),
+        )
+        out.command.gripper = out.gripper
+        return out
 
 
 class TeleopController:
@@ -220,7 +234,11 @@ class TeleopController:
         box = (s.retarget.workspace_min, s.retarget.workspace_max)
         self._workspace = None if box[0] is None else tuple(zip(*box, strict=True))  # (low, high) per axis
         self.counters = ControllerCounters()
-        self.output = CycleOutput()
+        self.output = CycleOutput.for_joints(robot.nq)
+        gripper = robot.arm.gripper if robot.arm is not None else None
+        #: The gripper's command (None: the arm has none); it takes the second button when configured.
+        self.gripper = GripperCommand(gripper, s.dt, s.gripper.mode) if gripper is not None else None
+        self._aux_to_force = self.gripper is None or not s.gripper.button
         self.mode = Mode.FOLLOW
         self._await_release = False
         self._heard_master = False
@@ -254,6 +272,9 @@ class TeleopController:
         self.retargeter.reset()
         self.force.reset()
         self.watchdog.reset()
+        if self.gripper is not None:
+            self.gripper.reset()
+            self.output.gripper[0] = 0.0
         self.mode = Mode.FOLLOW
         self._await_release = False
         self._heard_master = False
@@ -392,8 +413,11 @@ class TeleopController:
         out.wrench[:] = contact
         surface = self.contact_guard.surface
         buttons = sample.buttons if sample is not None else None
+        if self.gripper is not None:
+            out.gripper[0] = self.gripper.update(buttons if self.settings.gripper.button else None)
         normal = surface.normal if surface.active else None
-        out.master_force[:] = self.force.update(contact, self.dt, buttons, normal, touching)
+        force_buttons = buttons if self._aux_to_force else None
+        out.master_force[:] = self.force.update(contact, self.dt, force_buttons, normal, touching)
         plane = self.contact_guard.plane() if engaged else None
         if plane is not None:
             np.matmul(self.alignment.rotation.T, plane[1], out=out.surface_normal)

@@ -10,7 +10,8 @@ from a scenario's ``controller`` block.
     ├── torque     TorqueSettings      the torque layer's gains and switches (wbc.control.torque)
     ├── force      ForceSettings       force reflection to the master: scale, rate, passivity, filter
     ├── master     MasterSettings      what the master renders on its own (damping)
-    └── watchdog   WatchdogSettings    how long a stale master sample may be followed
+    ├── watchdog   WatchdogSettings    how long a stale master sample may be followed
+    └── gripper    GripperSettings     which button commands the gripper, and how
 
 From data (a scenario's ``controller`` block, a hardware config's), :meth:`ControllerSettings.
 from_dict` takes nested blocks (``{"force": {"scale": 0.2}}``) and, for scenarios written before the
@@ -33,7 +34,6 @@ import numpy as np
 
 from retarget import DEFAULT_POSITION_SCALE, OPERATOR_BEHIND_ROBOT
 from retarget.haptics import BANDWIDTH, DEFAULT_FORCE_SCALE, MAX_FORCE_SCALE, RATE_LIMIT, TANGENTIAL_SCALE
-from robots import a2085
 from robots.errors import ConfigurationError
 from robots.numerics.rotations import ROTATION_TOLERANCE, rotation_defect
 from wbc.control.contact_guard import (
@@ -44,6 +44,7 @@ from wbc.control.contact_guard import (
     PRELOAD,
     TOUCH_SPEED,
 )
+from wbc.control.gripper import GRIPPER_MODES
 from wbc.control.observer import OBSERVER_GAIN
 from wbc.control.torque import TorqueSettings
 from wbc.control.touch import TOUCH_OFF, TOUCH_ON
@@ -277,6 +278,22 @@ class WatchdogSettings:
 
 
 @dataclass(frozen=True)
+class GripperSettings:
+    """The gripper, on an arm that has one (:mod:`wbc.control.gripper`): ``button`` — the stylus's second
+    button commands it (true; force feedback is then switched by the master's ``f`` key) or keeps
+    toggling force feedback (false); ``mode`` — "toggle" (a press flips open/closed) or "hold" (closed
+    while held)."""
+
+    PATH: ClassVar[str] = "controller.gripper"
+    button: bool = True
+    mode: str = "toggle"
+
+    def __post_init__(self) -> None:
+        if self.mode not in GRIPPER_MODES:
+            _fail(f"{self.PATH}.mode must be one of {', '.join(GRIPPER_MODES)}, got {self.mode!r}")
+
+
+@dataclass(frozen=True)
 class ControllerSettings:
     """Every tunable of one control cycle (SI units); the tree is drawn in the module docstring."""
 
@@ -289,11 +306,11 @@ class ControllerSettings:
     force: ForceSettings = field(default_factory=ForceSettings)
     master: MasterSettings = field(default_factory=MasterSettings)
     watchdog: WatchdogSettings = field(default_factory=WatchdogSettings)
+    gripper: GripperSettings = field(default_factory=GripperSettings)
 
     def __post_init__(self) -> None:
         if not MIN_DT_S <= self.dt <= MAX_DT_S:
             _fail(f"controller.dt must be within [{MIN_DT_S}, {MAX_DT_S}] s, got {self.dt}")
-        self.torque.check(len(a2085.JOINT_NAMES))
 
     @classmethod
     def from_dict(cls, data: Any) -> ControllerSettings:

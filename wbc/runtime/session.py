@@ -26,9 +26,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from robots import a2085
 from robots.interfaces import Backend
-from robots.model import RobotModel, load_robot
+from robots.model import RobotModel, arm_facts, load_robot
 from robots.numerics.finite import all_finite
 from robots.obstacles import Obstacle, as_modelled
 from sim.network import ImpairedLink, NetworkConfig
@@ -118,8 +117,9 @@ class SlaveStation:
         self.backend.write(out.command)
         fb = self.feedback
         fb.force[:] = out.master_force
-        if all_finite(self.state.q):
-            fb.q[:] = self.state.q
+        if all_finite(self.state.q):  # the feedback carries six joints (the master shows none of them)
+            n = min(len(fb.q), len(self.state.q))
+            fb.q[:n] = self.state.q[:n]
         fb.ee_position[:] = out.tool_position
         fb.force_scale[0] = self.controller.force.force_scale_goal
         fb.surface_normal[:] = out.surface_normal
@@ -150,6 +150,7 @@ def table_obstacle(table: Table) -> Obstacle:
         "box",
         np.array([table.center_x, table.center_y, -0.01]),
         np.array([table.size_x, table.size_y, 0.02]),
+        mount=True,
     )
 
 
@@ -159,7 +160,13 @@ def build_twin(
     """The scenario's MuJoCo twin: its world, the kit its ``robot`` block describes (the real kit by
     default), the arm at rest at ``robot.q0`` — refused if that puts it inside an obstacle."""
     world = MujocoWorld(
-        scenario.obstacles, control_dt=dt, table=table or Table(), kit=scenario.robot.kit(), viewer=viewer
+        scenario.obstacles,
+        control_dt=dt,
+        table=table or Table(),
+        kit=scenario.robot.kit(),
+        viewer=viewer,
+        robot=load_robot(scenario.robot.model),
+        objects=scenario.objects,
     )
     world.reset(np.array(scenario.robot.q0))
     world.check_start()
@@ -177,9 +184,11 @@ def twin_controller(
 
 
 def controller_settings(scenario: Scenario) -> ControllerSettings:
-    """The defaults with the scenario's ``retarget`` shorthands and its ``controller`` block applied;
-    ConfigurationError naming the field (a quantity set in both is an error)."""
-    return ControllerSettings().with_overrides(scenario.controller, retarget=scenario.retarget.given())
+    """The defaults, with the arm's own settings (its data file's ``controller`` block: the torque gains
+    that suit it), then the scenario's ``retarget`` shorthands and its ``controller`` block applied;
+    ConfigurationError naming the field (a quantity set in both of the scenario's is an error)."""
+    arm = ControllerSettings().with_overrides(arm_facts(scenario.robot.model).controller)
+    return arm.with_overrides(scenario.controller, retarget=scenario.retarget.given())
 
 
 @dataclass
@@ -233,6 +242,12 @@ def bind_signals(
     recorder.bind("surface_offset", out.surface_offset)
     if world is not None:
         recorder.bind("contact_force", world.contact_wrench()[:3])
+        if len(world.objects):
+            recorder.bind("objects_pos", world.object_pos)
+            recorder.bind("objects_rot", world.object_rot)
+    if slave.controller.gripper is not None:
+        recorder.bind("gripper", out.gripper)
+        recorder.bind("gripper_pos", state.gripper)
     recorder.bind("cycle_us", out.compute_us)
     recorder.bind("stage_us", out.stage_us)
     recorder.bind("master_command", out.master_force)  # what the slave commands the Touch to render
@@ -265,7 +280,7 @@ def run_sim(
     until then is evaluated and written, as at the end of the scenario.
     """
     prepare_outputs(dataset, video and out_dir is not None)
-    robot = robot if robot is not None else load_robot()
+    robot = robot if robot is not None else load_robot(scenario.robot.model)
     settings = controller_settings(scenario)
     dt = settings.dt
     table = Table()
@@ -578,7 +593,7 @@ def render_video(
 
     recorder = FrameRecorder(world.model, out_dir / "frames", name="teleop", fps=fps)
     data = world.data
-    qpos = [world.model.joint(name).qposadr[0] for name in a2085.JOINT_NAMES]
+    qpos = [world.model.joint(name).qposadr[0] for name in world.robot.arm.joint_names]
     t_all = np.asarray(signals["t"][:, 0])
     rows = episode_rows(t_all, np.ones(len(t_all), bool), int(round(fps)), "run")
     for j, row in enumerate(rows[0] if rows else ()):
