@@ -14,11 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
-from robots.arm import ArmSpec
+from robots.arms.spec import ArmSpec, GripperSpec
+from robots.arms.springs import SpringSpec
 from robots.limits import JointLimits
-from robots.springs import SpringSpec
 
 URDF_PATH = Path(__file__).with_name("a2085.urdf")
+#: The kit with the parallel gripper on its flange instead of the ball.
+GRIPPER_URDF_PATH = Path(__file__).with_name("a2085_gripper.urdf")
 
 FAMILY = "Arm"
 JOINT_NAMES = ("J1_base", "J2_shoulder", "J3_elbow", "J4_wrist1", "J5_wrist2", "J6_wrist3")
@@ -137,25 +139,48 @@ def joint_limits() -> JointLimits:
     )
 
 
+# The parallel gripper (HEBI's X5-driven gripper as the reference; docs/arms.md says what is assumed): an
+# X5-1 in a housing on the flange drives two fingers 0–40 mm each (80 mm between them), 20 N each at most
+# (the X5-1's 2.5 N·m through the mechanism, limited), at 50 mm/s. The housing weighs the X5-1 and its
+# mechanism, each finger 30 g. The tool point, the centre of a 10 mm sphere that may touch contact
+# obstacles, sits on the axis 3 mm short of the fingertips, the sphere reaching 7 mm beyond them.
+GRIPPER = GripperSpec(
+    joints=("finger_left_joint", "finger_right_joint"),
+    open_m=0.04,
+    closed_m=0.0,
+    force_n=20.0,
+    speed_mps=0.05,
+    stiffness=2000.0,
+    damping=20.0,
+)
+GRIPPER_HOUSING_SIZE = (0.09, 0.11, 0.05)  # m: x, y across the fingers' travel, z along the flange axis
+GRIPPER_HOUSING_MASS = 0.45  # kg
+GRIPPER_FINGER_SIZE = (0.02, 0.012, 0.06)  # m
+GRIPPER_FINGER_MASS = 0.03  # kg
+GRIPPER_TOOL_RADIUS = 0.01  # m
+#: The tool point along the flange axis (m, flange frame).
+GRIPPER_TOOL_Z = GRIPPER_HOUSING_SIZE[2] + GRIPPER_FINGER_SIZE[2] - GRIPPER_TOOL_RADIUS + 0.007
+
 #: A command crosses the modules' Ethernet and their firmware's cycle: one cycle of the bus each way at
 #: 1 kHz (docs/feel.md).
 ACTUATION_DELAY_S = 0.002
 
 
-def spec() -> ArmSpec:
-    """The kit as an :class:`~robots.arm.ArmSpec`: the modules' gearbox armature and damping, their
-    springs, the bus's delay, the committed URDF; no gripper (the tool is the ball)."""
+def spec(gripper: bool = False) -> ArmSpec:
+    """The kit as an :class:`~robots.arms.spec.ArmSpec`: the modules' gearbox armature and damping, their
+    springs, the bus's delay, the committed URDF: the ball on the flange, or (``gripper``) the gripper."""
     return ArmSpec(
-        name="a2085",
+        name="a2085_gripper" if gripper else "a2085",
         label="hebi_a-2085-06",
         joint_names=JOINT_NAMES,
         home=tuple(float(v) for v in HOME),
         ee_frame=EE_FRAME,
         tool_frame=TOOL_FRAME,
-        tool_radius=TOOL_TIP_RADIUS,
-        urdf=URDF_PATH.read_text(),
+        tool_radius=GRIPPER_TOOL_RADIUS if gripper else TOOL_TIP_RADIUS,
+        urdf=(GRIPPER_URDF_PATH if gripper else URDF_PATH).read_text(),
         armature=tuple(a.armature for a in ACTUATORS),
         damping=tuple(a.damping for a in ACTUATORS),
         springs=SPRINGS,
         actuation_delay_s=ACTUATION_DELAY_S,
+        gripper=GRIPPER if gripper else None,
     )

@@ -1,9 +1,10 @@
-"""Generate ``robots/a2085.urdf`` from the kit's element chain (:mod:`robots.a2085`).
+"""Generate ``robots/a2085.urdf`` (the ball on the flange) and ``robots/a2085_gripper.urdf`` (the
+parallel gripper) from the kit's element chain (:mod:`robots.a2085`).
 
 The URDF is the one description of the arm: Pinocchio loads it (model + coal collision model) and
 MuJoCo loads the same file (:mod:`robots.mujoco_model` adds actuators, sensors and gearbox
 parameters on top). Run ``python -m robots.a2085_urdf`` after changing :mod:`robots.a2085`; a test
-checks that the committed file is current.
+checks that the committed files are current.
 
 Frames follow HEBI's conventions exactly: each actuator's input frame has z along its output axis,
 the output frame is the input frame translated by the module height along z and rotated by the
@@ -109,8 +110,56 @@ def _bracket(bracket: dict, half: Vec) -> str:
     return _inertial(bracket["mass"], com, _bracket_inertia(bracket["mass"])) + _box(com, half)
 
 
-def generate() -> str:
-    """The A-2085-06 URDF as text."""
+def _prismatic(name: str, parent: str, child: str, xyz: Vec, axis: Vec) -> str:
+    g = a2085.GRIPPER
+    return (
+        f'  <joint name="{name}" type="prismatic"><parent link="{parent}"/><child link="{child}"/>'
+        f'<origin xyz="{_fmt(xyz)}" rpy="0 0 0"/><axis xyz="{_fmt(axis)}"/>'
+        f'<limit lower="{_num(g.closed_m)}" upper="{_num(g.open_m)}" effort="{_num(g.force_n)}" '
+        f'velocity="{_num(g.speed_mps)}"/></joint>\n'
+    )
+
+
+def _box_inertia(mass: float, size: Vec) -> tuple[float, ...]:
+    x, y, z = size
+    return (
+        mass * (y * y + z * z) / 12,
+        mass * (x * x + z * z) / 12,
+        mass * (x * x + y * y) / 12,
+        0.0,
+        0.0,
+        0.0,
+    )
+
+
+def _gripper() -> list[str]:
+    """The parallel gripper on the flange (robots.a2085.GRIPPER_*): its housing, and two fingers whose
+    inner faces sit on their prismatic joints, closing along ∓y."""
+    housing, finger = a2085.GRIPPER_HOUSING_SIZE, a2085.GRIPPER_FINGER_SIZE
+    centre = (0.0, 0.0, housing[2] / 2)
+    body = _inertial(a2085.GRIPPER_HOUSING_MASS, centre, _box_inertia(a2085.GRIPPER_HOUSING_MASS, housing))
+    body += _box(centre, [h / 2 for h in housing])
+    parts = [
+        _fixed("gripper_mount", a2085.EE_FRAME, "gripper_housing", (0, 0, 0)),
+        _link("gripper_housing", body),
+    ]
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        offset = (0.0, sign * finger[1] / 2, finger[2] / 2)
+        inertia = _inertial(
+            a2085.GRIPPER_FINGER_MASS, offset, _box_inertia(a2085.GRIPPER_FINGER_MASS, finger)
+        )
+        parts.append(_link(f"finger_{side}", inertia + _box(offset, [f / 2 for f in finger])))
+        parts.append(
+            _prismatic(
+                f"finger_{side}_joint", "gripper_housing", f"finger_{side}", (0, 0, housing[2]), (0, sign, 0)
+            )
+        )
+    parts.append(_fixed("tool_mount", "gripper_housing", a2085.TOOL_FRAME, (0, 0, a2085.GRIPPER_TOOL_Z)))
+    return parts
+
+
+def generate(gripper: bool = False) -> str:
+    """The A-2085-06 URDF as text: the ball on its flange, or (``gripper``) the parallel gripper."""
     quarter = (math.pi / 2, 0, 0)  # brackets turn the next module by +π/2 about x
     flip = (math.pi, 0, 0)  # a link with twist π
     tube = _inertial(LINK_MASS, (LINK_EXTENSION / 2, 0, 0.02), _tube_inertia()) + _tube(LINK_EXTENSION)
@@ -144,16 +193,24 @@ def generate() -> str:
         _revolute(5, "J6_housing", a2085.EE_FRAME),
         # HEBI's default end effector: massless, output = the J6 output frame.
         _link(a2085.EE_FRAME),
-        _fixed("tool_mount", a2085.EE_FRAME, a2085.TOOL_FRAME, (0, 0, a2085.TOOL_TIP_OFFSET)),
-        _link(a2085.TOOL_FRAME, _sphere((0, 0, 0), a2085.TOOL_TIP_RADIUS)),
+        *(
+            _gripper()
+            if gripper
+            else [_fixed("tool_mount", a2085.EE_FRAME, a2085.TOOL_FRAME, (0, 0, a2085.TOOL_TIP_OFFSET))]
+        ),
+        _link(
+            a2085.TOOL_FRAME,
+            _sphere((0, 0, 0), a2085.GRIPPER_TOOL_RADIUS if gripper else a2085.TOOL_TIP_RADIUS),
+        ),
         "</robot>\n",
     ]
     return "".join(parts)
 
 
 def main() -> None:
-    a2085.URDF_PATH.write_text(generate())
-    print(f"wrote {a2085.URDF_PATH}")
+    for path, gripper in ((a2085.URDF_PATH, False), (a2085.GRIPPER_URDF_PATH, True)):
+        path.write_text(generate(gripper))
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":

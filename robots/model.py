@@ -1,6 +1,6 @@
 """Load a robot description once: Pinocchio model, coal collision model, limits, frame names and the
-arm's other facts (:class:`robots.arm.ArmSpec`): the A-2085-06 from its generated URDF, every other arm
-from its URDF + SRDF and data file (:mod:`robots.description`)."""
+arm's other facts (:class:`robots.arms.spec.ArmSpec`): the A-2085-06 from its generated URDF, every other arm
+from its URDF + SRDF and data file (:mod:`robots.arms.description`)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import numpy as np
 import pinocchio as pin
 
 from robots import a2085
-from robots.arm import ArmSpec
+from robots.arms.spec import ArmSpec
 from robots.errors import ConfigurationError
 from robots.limits import JointLimits
 from robots.payload import Payload, with_payload
@@ -55,21 +55,26 @@ class RobotModel:
         return self.model.getFrameId(name)
 
 
-def load_a2085() -> RobotModel:
-    """The HEBI A-2085-06 arm from its committed URDF."""
-    path = a2085.URDF_PATH
-    model = pin.buildModelFromUrdf(str(path))
-    collision = pin.buildGeomFromUrdf(model, str(path), pin.COLLISION)
+def load_a2085(gripper: bool = False) -> RobotModel:
+    """The HEBI A-2085-06 arm from its committed URDF: the ball on its flange, or (``gripper``) the
+    parallel gripper, its fingers locked open in the model (:func:`robots.arms.description.reduced_model`)."""
+    spec = a2085.spec(gripper)
+    path = a2085.GRIPPER_URDF_PATH if gripper else a2085.URDF_PATH
+    if gripper:
+        from robots.arms.description import reduced_model
+
+        model, collision = reduced_model(spec)
+    else:
+        model = pin.buildModelFromUrdf(str(path))
+        collision = pin.buildGeomFromUrdf(model, str(path), pin.COLLISION)
     limits = a2085.joint_limits()
-    return RobotModel(
-        "a2085", path, model, collision, limits, a2085.EE_FRAME, a2085.TOOL_FRAME, arm=a2085.spec()
-    )
+    return RobotModel(spec.name, path, model, collision, limits, a2085.EE_FRAME, a2085.TOOL_FRAME, arm=spec)
 
 
 def load_described(name: str) -> RobotModel:
-    """An arm from its URDF + SRDF and ``robots/data/<name>.json`` (:mod:`robots.description`); the
+    """An arm from its URDF + SRDF and ``robots/data/<name>.json`` (:mod:`robots.arms.description`); the
     position, velocity and effort limits are the URDF's, acceleration and jerk the data file's."""
-    from robots.description import data_file, load_spec, reduced_model
+    from robots.arms.description import data_file, load_spec, reduced_model
 
     spec, extra = load_spec(name)
     model, collision = reduced_model(spec)
@@ -87,31 +92,35 @@ def load_described(name: str) -> RobotModel:
     )
 
 
+#: The A-2085-06 with the ball on its flange, and with the parallel gripper.
+KIT = ("a2085", "a2085_gripper")
+
+
 @functools.cache
 def arm_facts(name: str) -> ArmSpec:
-    """The arm ``name``'s :class:`~robots.arm.ArmSpec` alone (no Pinocchio model built), read once: what a
-    scenario's parser checks a start pose against."""
-    if name == "a2085":
-        return a2085.spec()
+    """The arm ``name``'s :class:`~robots.arms.spec.ArmSpec` alone (no Pinocchio model built), read once:
+    what a scenario's parser reads the arm's home and joint count from."""
+    if name in KIT:
+        return a2085.spec(gripper=name == "a2085_gripper")
     if name not in robot_names():
         raise ConfigurationError(f"unknown robot {name!r}; available: {', '.join(robot_names())}")
-    from robots.description import load_spec
+    from robots.arms.description import load_spec
 
     return load_spec(name)[0]
 
 
 def robot_names() -> tuple[str, ...]:
     """Every arm :func:`load_robot` knows."""
-    from robots.description import described_arms
+    from robots.arms.description import described_arms
 
-    return ("a2085", *described_arms())
+    return (*KIT, *described_arms())
 
 
 def load_robot(name: str = "a2085") -> RobotModel:
     """Load a robot by name; ConfigurationError (a ValueError) naming the available ones if ``name`` is
     unknown."""
-    if name == "a2085":
-        return load_a2085()
+    if name in KIT:
+        return load_a2085(gripper=name == "a2085_gripper")
     names = robot_names()
     if name not in names:
         raise ConfigurationError(f"unknown robot {name!r}; available: {', '.join(names)}")

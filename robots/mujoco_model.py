@@ -1,6 +1,6 @@
 """An arm as a MuJoCo model, built from the same URDF text that Pinocchio loads.
 
-MuJoCo reads the arm's description (:attr:`robots.arm.ArmSpec.urdf`, for the A-2085-06 the generated
+MuJoCo reads the arm's description (:attr:`robots.arms.spec.ArmSpec.urdf`, for the A-2085-06 the generated
 ``robots/a2085.urdf``) into an :class:`mujoco.MjSpec`; this module adds only what a URDF cannot say:
 torque actuators limited to the joints' effort limits, the drive's damping and armature (the spec's:
 the description's damping where it has one, else the data file's assumption), the end-effector and
@@ -34,6 +34,8 @@ TOOL_SITE = "tool"
 FORCE_SENSOR = "tool_force"
 TORQUE_SENSOR = "tool_torque"
 GRIPPER_ACTUATOR = "gripper"
+#: The fingers' tie (time constant s, damping ratio): two 1 ms steps, the stiffest MuJoCo keeps stable.
+FINGER_TIE_SOLREF = (0.002, 1.0)
 
 
 def _base_bodies(spec: mujoco.MjSpec) -> set[str]:
@@ -111,6 +113,9 @@ def add_gripper(spec: mujoco.MjSpec, gripper) -> None:
         if (name, first) not in tied:  # MuJoCo's URDF reader ties a mimic joint itself
             equality = spec.add_equality(type=mujoco.mjtEq.mjEQ_JOINT, name1=name, name2=first)
             equality.data[:5] = np.array([0.0, 1.0, 0.0, 0.0, 0.0])
+    for equality in spec.equalities:  # a finger weighs grams: the default 20 ms tie would let it sag
+        if equality.type == mujoco.mjtEq.mjEQ_JOINT and equality.name2 == first:
+            equality.solref = FINGER_TIE_SOLREF
 
 
 def arm_model(robot: RobotModel | None = None, timestep: float = 0.001) -> mujoco.MjModel:

@@ -23,7 +23,7 @@ and turns it into the reading the module would give, joint by joint:
 
 with δ_f = 2 τ_max / (k₀ + k₁), so that the spring carries the module's peak torque τ_max at δ_f with
 a stiffness k₁ there. Quantisation is therefore coarsest at full load (k₁ Δ) and finest at rest
-(k₀ Δ). The numbers a module uses are its :class:`robots.springs.SpringSpec`; why they are what
+(k₀ Δ). The numbers a module uses are its :class:`robots.arms.springs.SpringSpec`; why they are what
 they are is in ``docs/feel.md``.
 """
 
@@ -33,7 +33,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from robots.springs import SpringSpec
+from robots.arms.springs import SpringSpec
 
 
 class SeriesElasticSensor:

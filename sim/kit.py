@@ -27,9 +27,9 @@ class KitSpec:
 
     ``wrist_sensor``: the tool has a force/torque sensor. ``effort_sensing``: efforts are read through
     the modules' springs (else exactly). ``effort_noise``: the efforts' noise (N·m, one number or one per
-    joint; None: each joint's own, :attr:`robots.arm.ArmSpec.springs`). ``actuation_delay_s``: how long
+    joint; None: each joint's own, :attr:`robots.arms.spec.ArmSpec.springs`). ``actuation_delay_s``: how long
     a written command takes to act (s; rounded to whole control periods; None: the arm's own,
-    :attr:`robots.arm.ArmSpec.actuation_delay_s`). ``payload``: what the tool carries. ``seed``: the
+    :attr:`robots.arms.spec.ArmSpec.actuation_delay_s`). ``payload``: what the tool carries. ``seed``: the
     noise and the calibration errors.
     """
 

@@ -51,14 +51,17 @@ class SceneObject:
             object.__setattr__(self, name, value)
 
     @property
-    def volume(self) -> float:
-        """Its volume (m³): l·w·h, (4/3)π r³ or π r² l."""
-        s = self.size
+    def inertia(self) -> tuple[float, float, float]:
+        """Its principal moments of inertia about its centre (kg·m², its own axes), uniformly dense: a box
+        m(b² + c²)/12 …, a sphere 2/5 m r², a cylinder m(3r² + l²)/12 across and m r²/2 along its axis."""
+        m, s = self.mass_kg, self.size
         if self.shape == "box":
-            return float(np.prod(s))
-        return float(
-            4.0 / 3.0 * math.pi * s[0] ** 3 if self.shape == "sphere" else math.pi * s[0] ** 2 * s[1]
-        )
+            x, y, z = s**2
+            return (m * (y + z) / 12, m * (x + z) / 12, m * (x + y) / 12)
+        if self.shape == "sphere":
+            return (0.4 * m * s[0] ** 2,) * 3
+        across = m * (3 * s[0] ** 2 + s[1] ** 2) / 12
+        return (across, across, m * s[0] ** 2 / 2)
 
     @property
     def mujoco_size(self) -> list[float]:

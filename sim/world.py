@@ -16,6 +16,12 @@ MuJoCo keeps stable at a 1 ms step (it wants ≥ 2 steps) — and ``solimp = (0.
 95–99 % of that stiffness reached within 1 mm of penetration. Measured: the tool pushing a wall
 with 12 N sinks 0.011 mm into it (the wall case of tests/test_reflection.py).
 
+Grasping. MuJoCo's contacts are soft, its friction too: with the default pyramidal cone and friction as
+soft as the normal (``impratio`` 1) a cube pinched by two fingers creeps down between them at a few
+mm/s under its own weight. A scene with objects therefore takes an elliptic cone and friction ten times
+stiffer than the normal (``GRASP_IMPRATIO``), MuJoCo's own advice for grasping; a scene without objects
+keeps the defaults its contact measurements were made with.
+
 Timing. One :meth:`step` is one control period ``dt`` (1 ms by default) made of ``substeps`` physics
 steps; the torque written before it is held over all of them. What :meth:`read` returns: q and q̇
 after the step; ``tau`` (the actuator torque that acted) and ``wrench`` from the last physics step,
@@ -86,6 +92,8 @@ SHORTEST_LEVER_M = 0.325
 OBJECT_CONTYPE, OBJECT_CONAFFINITY = 1 | 8, 1 | 2 | BASE_CONTYPE
 TOOL_CONTYPE, TOOL_CONAFFINITY = 16, 0
 OBJECT_RGBA = (0.9, 0.75, 0.1, 1.0)
+#: Friction's stiffness over the normal's in a scene with objects (MuJoCo's ``impratio``; module docstring).
+GRASP_IMPRATIO = 10.0
 
 
 def max_static_wrench(effort: np.ndarray, lever: float = SHORTEST_LEVER_M) -> tuple[float, float]:
@@ -174,6 +182,9 @@ def scene_spec(
     table = table if table is not None else Table()
     robot = robot if robot is not None else load_robot()
     spec = arm_spec(robot, timestep)
+    if objects:  # a pinched object must not creep out of the fingers (module docstring, "Grasping")
+        spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+        spec.option.impratio = GRASP_IMPRATIO
     tool = spec.body(robot.arm.tool_frame)
     if robot.arm.gripper is not None:
         for geom in tool.geoms:
@@ -215,17 +226,20 @@ def scene_spec(
 
 
 def add_object(spec: mujoco.MjSpec, item: SceneObject) -> None:
-    """``item`` as a free body ``object/<name>`` (:mod:`sim.objects`): its geom's density gives the mass
-    (MuJoCo's inertia of the uniform solid), its friction the sliding coefficient."""
+    """``item`` as a free body ``object/<name>`` (:mod:`sim.objects`) with its mass and inertia (the scene's
+    compiler takes no inertia from geoms), its friction the sliding coefficient."""
     body = spec.worldbody.add_body(name=f"object/{item.name}", pos=list(item.pos))
     quat = np.zeros(4)
     mujoco.mju_mat2Quat(quat, np.ascontiguousarray(item.rotation).reshape(-1))
     body.quat = quat
+    body.explicitinertial = True
+    body.ipos = [0.0, 0.0, 0.0]
+    body.mass = item.mass_kg
+    body.inertia = list(item.inertia)
     body.add_freejoint(name=f"object/{item.name}")
     geom = body.add_geom(name=f"object/{item.name}")
     geom.type = _SHAPES[item.shape]
     geom.size = item.mujoco_size
-    geom.density = item.mass_kg / item.volume
     geom.friction = [item.friction, 0.005, 0.0001]
     geom.contype, geom.conaffinity = OBJECT_CONTYPE, OBJECT_CONAFFINITY
     geom.condim = 4  # torsional friction: a pinched object does not spin about the fingers' axis

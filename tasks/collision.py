@@ -121,7 +121,7 @@ def _joint_reach(model: pin.Model, geoms) -> np.ndarray:
 
 def self_collision_pairs(robot: RobotModel, min_joint_gap: int = 2) -> list[tuple[int, int]]:
     """Robot geom index pairs whose bodies are at least ``min_joint_gap`` joints apart, less the link
-    pairs the arm's SRDF says never collide (:attr:`robots.arm.ArmSpec.disabled_pairs`)."""
+    pairs the arm's SRDF says never collide (:attr:`robots.arms.spec.ArmSpec.disabled_pairs`)."""
     geoms = robot.collision_model.geometryObjects
     disabled = robot.arm.disabled_pairs if robot.arm is not None else frozenset()
     link = [robot.model.frames[g.parentFrame].name for g in geoms]

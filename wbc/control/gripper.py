@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 
-from robots.arm import GripperSpec
+from robots.arms.spec import GripperSpec
 from robots.interfaces import BUTTON_AUX
 
 GRIPPER_MODES = ("toggle", "hold")

@@ -6,7 +6,7 @@ particular arm: which joints the controller drives (``joint_names``, in the mode
 starts (``home``), the flange (``ee_frame``) and the tool point (``tool_frame``, a sphere of
 ``tool_radius`` that may touch contact obstacles), the drive's reflected rotor inertia (``armature``)
 and viscous friction (``damping``) that the twin simulates, how each joint senses its effort
-(``springs``, :mod:`robots.springs`), how late a command acts (``actuation_delay_s``), the gripper if
+(``springs``, :mod:`robots.arms.springs`), how late a command acts (``actuation_delay_s``), the gripper if
 it has one, the link pairs its SRDF says never collide (``disabled_pairs``), and the controller
 settings that suit it (``controller``, a settings block applied under a scenario's own).
 """
@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from robots.springs import SpringSpec
+from robots.arms.springs import SpringSpec
 
 
 @dataclass(frozen=True)

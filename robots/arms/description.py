@@ -1,7 +1,7 @@
 """Arms from their descriptions: a URDF with its SRDF, and a data file ``robots/data/<name>.json``.
 
 The URDF gives the links, joints, inertias and limits; the SRDF the link pairs that never collide and
-named joint states; the data file what neither says (:class:`robots.arm.ArmSpec`): which joints the
+named joint states; the data file what neither says (:class:`robots.arms.spec.ArmSpec`): which joints the
 controller drives, the home pose (a list, or ``"home_state"``, a group state of the SRDF), the flange
 and the tool sphere, the joints' acceleration and jerk limits, the drive's armature and damping, the
 effort sensing, the actuation delay, the gripper, and controller settings. Data file keys::
@@ -19,7 +19,7 @@ effort sensing, the actuation delay, the gripper, and controller settings. Data 
 
 One text, :attr:`ArmSpec.urdf`, is what both Pinocchio and MuJoCo load: the URDF with its
 ``package://`` paths made absolute and a ``tool_tip`` link (the tool sphere) fixed where the data file
-puts it, every collision mesh replaced by its enclosing box (:mod:`robots.hulls`: the IK's dampers
+puts it, every collision mesh replaced by its enclosing box (:mod:`robots.arms.hulls`: the IK's dampers
 work on primitives). Pinocchio's model is then reduced to
 the driven joints, the gripper's fingers locked open.
 
@@ -39,10 +39,10 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from robots.arm import ArmSpec, GripperSpec
+from robots.arms.hulls import box_urdf, enclosing_box, stl_vertices
+from robots.arms.spec import ArmSpec, GripperSpec
+from robots.arms.springs import SpringSpec, torque_sensor
 from robots.errors import ConfigurationError
-from robots.hulls import box_urdf, enclosing_box, stl_vertices
-from robots.springs import SpringSpec, torque_sensor
 
 #: The tool link appended to every described arm.
 TOOL_LINK = "tool_tip"
@@ -125,7 +125,7 @@ def with_tool(text: str, parent: str, xyz: tuple[float, ...], radius: float) -> 
 
 def meshes_as_boxes(urdf: ET.Element) -> None:
     """Replace every mesh ``<collision>`` of ``urdf`` (in place) by its enclosing box
-    (:mod:`robots.hulls`), in the link's frame: the mesh's scale and origin applied first."""
+    (:mod:`robots.arms.hulls`), in the link's frame: the mesh's scale and origin applied first."""
     for link in urdf.findall("link"):
         for collision in list(link.findall("collision")):
             mesh = collision.find("geometry/mesh")
