@@ -153,13 +153,28 @@ GRIPPER = GripperSpec(
     stiffness=2000.0,
     damping=20.0,
 )
-GRIPPER_HOUSING_SIZE = (0.09, 0.11, 0.05)  # m: x, y across the fingers' travel, z along the flange axis
+#: The housing stands off the flange on a 15 mm adapter plate, which keeps it clear of the J5 module.
+GRIPPER_MOUNT_Z = 0.015  # m
+GRIPPER_HOUSING_SIZE = (0.07, 0.11, 0.05)  # m: x, y across the fingers' travel, z along the flange axis
 GRIPPER_HOUSING_MASS = 0.45  # kg
 GRIPPER_FINGER_SIZE = (0.02, 0.012, 0.06)  # m
 GRIPPER_FINGER_MASS = 0.03  # kg
 GRIPPER_TOOL_RADIUS = 0.01  # m
+#: The torque layer's gains with the gripper (controller.torque): the wrist carries 0.5 kg more than the
+#: ball and what it grasps, so its joints are stiffer, ω_n ≈ 27–29 rad/s at their inertia with the
+#: gripper (twice the ball's J4–J6 inertia), damping near critical; the kit's others as they are.
+GRIPPER_TORQUE = {
+    "kp": [80.0, 120.0, 50.0, 20.0, 12.0, 6.0],
+    "ki": [160.0, 240.0, 100.0, 40.0, 24.0, 12.0],
+    "kd": [8.0, 14.0, 5.5, 1.5, 0.8, 0.35],
+}
+#: The home with the gripper: the kit's home moved (J2, J3, J4) so that the tool point, 10 cm farther out
+#: than the ball, stands 0.20 m above the table instead of 0.04, pointing down as at the kit's home.
+GRIPPER_HOME = (0.0008, 1.3965, 1.4814, 1.6848, -1.57, 0.0008)
 #: The tool point along the flange axis (m, flange frame).
-GRIPPER_TOOL_Z = GRIPPER_HOUSING_SIZE[2] + GRIPPER_FINGER_SIZE[2] - GRIPPER_TOOL_RADIUS + 0.007
+GRIPPER_TOOL_Z = (
+    GRIPPER_MOUNT_Z + GRIPPER_HOUSING_SIZE[2] + GRIPPER_FINGER_SIZE[2] - GRIPPER_TOOL_RADIUS + 0.007
+)
 
 #: A command crosses the modules' Ethernet and their firmware's cycle: one cycle of the bus each way at
 #: 1 kHz (docs/feel.md).
@@ -173,7 +188,7 @@ def spec(gripper: bool = False) -> ArmSpec:
         name="a2085_gripper" if gripper else "a2085",
         label="hebi_a-2085-06",
         joint_names=JOINT_NAMES,
-        home=tuple(float(v) for v in HOME),
+        home=GRIPPER_HOME if gripper else tuple(float(v) for v in HOME),
         ee_frame=EE_FRAME,
         tool_frame=TOOL_FRAME,
         tool_radius=GRIPPER_TOOL_RADIUS if gripper else TOOL_TIP_RADIUS,
@@ -183,4 +198,5 @@ def spec(gripper: bool = False) -> ArmSpec:
         springs=SPRINGS,
         actuation_delay_s=ACTUATION_DELAY_S,
         gripper=GRIPPER if gripper else None,
+        controller={"torque": GRIPPER_TORQUE} if gripper else {},
     )

@@ -58,10 +58,10 @@
   <joint name="J6_wrist3" type="revolute"><parent link="J6_housing"/><child link="end_effector"/><origin xyz="0 0 0.03105" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-3.141592653589793" upper="3.141592653589793" effort="2.5" velocity="9.42"/></joint>
   <link name="end_effector">
   </link>
-  <joint name="gripper_mount" type="fixed"><parent link="end_effector"/><child link="gripper_housing"/><origin xyz="0.0 0.0 0.0" rpy="0.0 0.0 0.0"/></joint>
+  <joint name="gripper_mount" type="fixed"><parent link="end_effector"/><child link="gripper_housing"/><origin xyz="0.0 0.0 0.015" rpy="0.0 0.0 0.0"/></joint>
   <link name="gripper_housing">
-    <inertial><origin xyz="0.0 0.0 0.025" rpy="0 0 0"/><mass value="0.45"/><inertia ixx="0.0005475" iyy="0.0003975" izz="0.0007574999999999999" ixy="0.0" ixz="0.0" iyz="0.0"/></inertial>
-    <collision><origin xyz="0.0 0.0 0.025" rpy="0 0 0"/><geometry><box size="0.09 0.11 0.05"/></geometry></collision>
+    <inertial><origin xyz="0.0 0.0 0.025" rpy="0 0 0"/><mass value="0.45"/><inertia ixx="0.0005475" iyy="0.0002775" izz="0.0006375" ixy="0.0" ixz="0.0" iyz="0.0"/></inertial>
+    <collision><origin xyz="0.0 0.0 0.025" rpy="0 0 0"/><geometry><box size="0.07 0.11 0.05"/></geometry></collision>
   </link>
   <link name="finger_left">
     <inertial><origin xyz="0.0 0.006 0.03" rpy="0 0 0"/><mass value="0.03"/><inertia ixx="9.36e-06" iyy="1e-05" izz="1.36e-06" ixy="0.0" ixz="0.0" iyz="0.0"/></inertial>

@@ -140,7 +140,7 @@ def _gripper() -> list[str]:
     body = _inertial(a2085.GRIPPER_HOUSING_MASS, centre, _box_inertia(a2085.GRIPPER_HOUSING_MASS, housing))
     body += _box(centre, [h / 2 for h in housing])
     parts = [
-        _fixed("gripper_mount", a2085.EE_FRAME, "gripper_housing", (0, 0, 0)),
+        _fixed("gripper_mount", a2085.EE_FRAME, "gripper_housing", (0, 0, a2085.GRIPPER_MOUNT_Z)),
         _link("gripper_housing", body),
     ]
     for side, sign in (("left", 1.0), ("right", -1.0)):
@@ -154,7 +154,8 @@ def _gripper() -> list[str]:
                 f"finger_{side}_joint", "gripper_housing", f"finger_{side}", (0, 0, housing[2]), (0, sign, 0)
             )
         )
-    parts.append(_fixed("tool_mount", "gripper_housing", a2085.TOOL_FRAME, (0, 0, a2085.GRIPPER_TOOL_Z)))
+    tool = a2085.GRIPPER_TOOL_Z - a2085.GRIPPER_MOUNT_Z
+    parts.append(_fixed("tool_mount", "gripper_housing", a2085.TOOL_FRAME, (0, 0, tool)))
     return parts
 
 

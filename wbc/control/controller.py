@@ -20,7 +20,8 @@ nothing raises into the loop.
 Contact is what the arm measures, every cycle, engaged or not: the momentum observer's residual as a
 wrench at the tool, less the payload it estimates while nothing touches (:mod:`wbc.control.
 reflection`), or the wrist sensor's reading where the arm has one; the detector says when the tool
-touches and the touched plane follows (:mod:`wbc.control.touch`). The guard presses that plane with
+touches and the touched plane follows (:mod:`wbc.control.touch`); a gripper letting go forgets both the
+weight it held and the plane it touched through what it held. The guard presses that plane with
 the operator's force (:mod:`wbc.control.contact_guard`), the master renders it (the plane goes out
 in the cycle's :attr:`CycleOutput.surface_normal` and :attr:`CycleOutput.surface_offset`, in the
 stylus's coordinates), and the estimated payload joins the torque layer's model.
@@ -345,7 +346,11 @@ class TeleopController:
             )
             self.approach.aim(tool.translation, tool.rotation, goal)
             self.contact_guard.govern(
-                tool.translation, self.approach.position, self.approach.gain, out.tool_position
+                tool.translation,
+                self.approach.position,
+                self.approach.gain,
+                out.tool_position,
+                estimator.velocity,
             )
         else:
             self.contact_guard.relax()  # nobody is pressing: the press force ramps down
@@ -415,6 +420,11 @@ class TeleopController:
         buttons = sample.buttons if sample is not None else None
         if self.gripper is not None:
             out.gripper[0] = self.gripper.update(buttons if self.settings.gripper.button else None)
+            if self.gripper.released:  # let go of: its weight and what the tool touched through it
+                self.estimator.payload.reset()
+                self.contact_guard.reset()
+                self.detector.reset()
+                self.torque.reset()
         normal = surface.normal if surface.active else None
         force_buttons = buttons if self._aux_to_force else None
         out.master_force[:] = self.force.update(contact, self.dt, force_buttons, normal, touching)
