@@ -195,23 +195,11 @@ class ContactGuard:
         self.force = force + min(max(target - force, -self.fall), self.rise)
         self.pressing = self.force > 0.0
 
-    def govern(
-        self,
-        position: np.ndarray,
-        aim: np.ndarray,
-        gain: float,
-        tool_position: np.ndarray,
-        tool_velocity: np.ndarray | None = None,
-    ) -> None:
+    def govern(self, position: np.ndarray, aim: np.ndarray, gain: float, tool_position: np.ndarray) -> None:
         """The governed approach to the declared contact obstacles, on ``aim`` (m, in place) from the
         reference tool ``position``; ``gain`` is the share α of the error the IK closes per step; the
         plane it shows the master goes through the measured ``tool_position``. Off while the tool is on
-        a measured surface. :attr:`governed` says whether it slowed the step.
-
-        The aim is held within the lead of the measured tool only while the tool does not move away from
-        the surface (``tool_velocity``, m/s, along the normal ≤ 0): a tool stopped by a surface stands
-        still, one that something lifts (a load let go of, the integral that carried it) moves off, and
-        an aim that followed it would follow it up and away."""
+        a measured surface. :attr:`governed` says whether it slowed the step."""
         self.governed = False
         self._governed_for = max(self._governed_for - self.dt, 0.0)
         if self.surface.active:
@@ -225,8 +213,7 @@ class ContactGuard:
             if slowed:
                 aim += normal * ((into - speed * self.dt) / gain)
             lead = float(normal @ (tool_position - aim)) - GOVERN_LEAD
-            leaving = tool_velocity is not None and float(normal @ tool_velocity) > 0.0
-            if lead > 0.0 and distance < self.model_tolerance and not leaving:
+            if lead > 0.0 and distance < self.model_tolerance:
                 aim += normal * lead
                 slowed = True
             if slowed:

@@ -346,11 +346,7 @@ class TeleopController:
             )
             self.approach.aim(tool.translation, tool.rotation, goal)
             self.contact_guard.govern(
-                tool.translation,
-                self.approach.position,
-                self.approach.gain,
-                out.tool_position,
-                estimator.velocity,
+                tool.translation, self.approach.position, self.approach.gain, out.tool_position
             )
         else:
             self.contact_guard.relax()  # nobody is pressing: the press force ramps down
