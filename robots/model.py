@@ -94,6 +94,8 @@ def load_described(name: str) -> RobotModel:
 
 #: The A-2085-06 with the ball on its flange, and with the parallel gripper.
 KIT = ("a2085", "a2085_gripper")
+#: The arm a run drives unless it names another.
+DEFAULT_ROBOT = "a2085"
 
 
 @functools.cache
@@ -116,7 +118,7 @@ def robot_names() -> tuple[str, ...]:
     return (*KIT, *described_arms())
 
 
-def load_robot(name: str = "a2085") -> RobotModel:
+def load_robot(name: str = DEFAULT_ROBOT) -> RobotModel:
     """Load a robot by name; ConfigurationError (a ValueError) naming the available ones if ``name`` is
     unknown."""
     if name in KIT:

@@ -21,10 +21,11 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from robots import a2085
 from robots.errors import DeviceUnavailableError
+from robots.model import RobotModel, load_robot
 from robots.obstacles import Obstacle
 from sim.headless import INSTALL_HINT
+from sim.objects import SceneObject
 from sim.world import scene_spec
 
 
@@ -75,13 +76,33 @@ def write_png(path: Path, rgb: np.ndarray) -> None:
 
 
 def default_camera() -> mujoco.MjvCamera:
-    """A free camera looking at the arm's workspace from the front left, slightly above."""
+    """A free camera looking at the A-2085-06's workspace from the front left, slightly above."""
     camera = mujoco.MjvCamera()
     camera.type = mujoco.mjtCamera.mjCAMERA_FREE
     camera.lookat[:] = (0.3, 0.0, 0.15)
     camera.distance = 1.7
     camera.azimuth = 145.0
     camera.elevation = -25.0
+    return camera
+
+
+#: How much of the picture's height the framed workspace fills (the rest is margin).
+FRAME_FILL = 0.85
+
+
+def framing_camera(model: mujoco.MjModel, data: mujoco.MjData, bodies: Sequence[int]) -> mujoco.MjvCamera:
+    """:func:`default_camera`'s view turned on the workspace at ``data``'s pose: the bounding box of the
+    geoms of ``bodies`` (the arm, the objects), each geom by its bounding sphere, seen whole from the
+    distance at which the box's bounding sphere of radius R fills :data:`FRAME_FILL` of the picture's
+    height, d = R / (FRAME_FILL · tan(fovy / 2))."""
+    chosen = set(bodies)
+    geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] in chosen]
+    centres, radii = data.geom_xpos[geoms], model.geom_rbound[geoms]
+    low, high = (centres - radii[:, None]).min(axis=0), (centres + radii[:, None]).max(axis=0)
+    camera = default_camera()
+    camera.lookat[:] = (low + high) / 2
+    half_fov = math.radians(model.vis.global_.fovy) / 2
+    camera.distance = float(np.linalg.norm(high - low) / 2 / (FRAME_FILL * math.tan(half_fov)))
     return camera
 
 
@@ -161,12 +182,17 @@ class FrameRecorder:
 
 #: The dataset's cameras, in the order of their features.
 CAMERAS = ("scene", "wrist")
-#: Wrist camera on the flange (``a2085.EE_FRAME``, m, flange axes): 8 cm to the side of the tool axis
-#: and 3 cm behind the flange, looking at a point 15 cm beyond the tool tip on the tool axis — the tip
-#: at the top of the picture, what it approaches below it.
+#: Wrist camera on the flange (the arm's ``ee_frame``, m, flange axes) of an arm with a ball: 8 cm to the
+#: side of the tool axis and 3 cm behind the flange, looking at a point 15 cm beyond the tool tip on the
+#: tool axis — the tip at the top of the picture, what it approaches below it.
 WRIST_CAMERA_POS = (0.0, 0.08, -0.03)
-WRIST_CAMERA_TARGET = (0.0, 0.0, a2085.TOOL_TIP_OFFSET + 0.15)
+WRIST_CAMERA_LOOK_BEYOND_M = 0.15
 WRIST_CAMERA_FOVY_DEG = 70.0
+#: With a gripper it looks across the fingers instead, at the tool point between the fingertips (where a
+#: grasped object sits): from this far off the tool axis (m), square to the fingers' travel, and this far
+#: out along the tool axis from the flange (m), so both fingers, the object and what lies below are seen.
+GRIPPER_CAMERA_OFFSET_M = 0.15
+GRIPPER_CAMERA_ALONG_M = 0.03
 
 
 def look_at_quat(position: Sequence[float], target: Sequence[float], up: Sequence[float]) -> np.ndarray:
@@ -182,37 +208,104 @@ def look_at_quat(position: Sequence[float], target: Sequence[float], up: Sequenc
     return quat
 
 
-def add_wrist_camera(spec: mujoco.MjSpec) -> None:
-    """Add the wrist camera (named ``wrist``) to the flange body of a scene spec."""
-    camera = spec.body(a2085.EE_FRAME).add_camera(name="wrist")
-    camera.pos = WRIST_CAMERA_POS
-    camera.quat = look_at_quat(WRIST_CAMERA_POS, WRIST_CAMERA_TARGET, up=(0.0, 0.0, -1.0))
+def add_wrist_camera(spec: mujoco.MjSpec, robot: RobotModel | None = None) -> None:
+    """Add the wrist camera (named ``wrist``) to the flange body of a scene spec of ``robot`` (default the
+    A-2085-06): the constants above say where it looks."""
+    robot = robot if robot is not None else load_robot()
+    arm = robot.arm
+    tool = _tool_in_flange(robot)
+    axis = tool.rotation[:, 2]  # the tool axis, flange frame
+    if arm.gripper is None:
+        position = np.array(WRIST_CAMERA_POS)
+        target = tool.translation + WRIST_CAMERA_LOOK_BEYOND_M * axis
+    else:
+        closing = _finger_axis(spec.compile(), robot)
+        side = np.cross(axis, closing)
+        side /= np.linalg.norm(side)
+        position = GRIPPER_CAMERA_OFFSET_M * side + GRIPPER_CAMERA_ALONG_M * axis
+        target = tool.translation
+    camera = spec.body(arm.ee_frame).add_camera(name="wrist")
+    camera.pos = position
+    camera.quat = look_at_quat(position, target, up=-axis)
     camera.fovy = WRIST_CAMERA_FOVY_DEG
 
 
-class CameraRig:
-    """Renders the arm of the scene (``obstacles`` on the default table) at given joint positions,
-    from each of :data:`CAMERAS`: the scene camera is :func:`default_camera`, the wrist camera rides
-    on the flange. Only the kinematics are computed (``mj_kinematics``): a picture shows exactly the
-    configuration it is given, not a simulated step. Images are ``height × width × 3`` uint8."""
+def _tool_in_flange(robot: RobotModel):
+    """The tool frame's placement in the flange frame (rigid: no driven joint between them)."""
+    import pinocchio as pin
 
-    def __init__(self, obstacles: Sequence[Obstacle] = (), width: int = 320, height: int = 240) -> None:
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, np.array(robot.arm.home))
+    return data.oMf[robot.frame_id(robot.ee_frame)].actInv(data.oMf[robot.frame_id(robot.tool_frame)])
+
+
+def _finger_axis(model: mujoco.MjModel, robot: RobotModel) -> np.ndarray:
+    """The first finger's travel (unit vector, flange frame), from the compiled twin at rest."""
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    joint = model.joint(robot.arm.gripper.joints[0]).id
+    body = model.jnt_bodyid[joint]
+    flange = model.body(robot.arm.ee_frame).id
+    world_axis = data.xmat[body].reshape(3, 3) @ model.jnt_axis[joint]
+    return data.xmat[flange].reshape(3, 3).T @ world_axis
+
+
+class CameraRig:
+    """Renders ``robot`` (default the A-2085-06) in its scene (``obstacles`` and ``objects`` on the default
+    table) at given joint positions, from each of :data:`CAMERAS`: the scene camera frames the arm at
+    home and the objects (:func:`framing_camera`), the wrist camera rides on the flange. Only the
+    kinematics are computed (``mj_kinematics``): a picture shows exactly the configuration it is given —
+    the joints, and the objects' poses and the fingers' opening when given — not a simulated step. Images are
+    ``height × width × 3`` uint8."""
+
+    def __init__(
+        self,
+        obstacles: Sequence[Obstacle] = (),
+        width: int = 320,
+        height: int = 240,
+        robot: RobotModel | None = None,
+        objects: Sequence[SceneObject] = (),
+    ) -> None:
         if width <= 0 or height <= 0 or width % 2 or height % 2:
             raise ValueError(f"image size must be positive and even (video), got {width}×{height}")
-        spec = scene_spec(tuple(obstacles))
-        add_wrist_camera(spec)
-        self.model = spec.compile()
-        self.model.vis.global_.offwidth = max(width, self.model.vis.global_.offwidth)
-        self.model.vis.global_.offheight = max(height, self.model.vis.global_.offheight)
-        self.data = mujoco.MjData(self.model)
+        robot = robot if robot is not None else load_robot()
+        spec = scene_spec(tuple(obstacles), robot=robot, objects=tuple(objects))
+        add_wrist_camera(spec, robot)
+        self.model = m = spec.compile()
+        m.vis.global_.offwidth = max(width, m.vis.global_.offwidth)
+        m.vis.global_.offheight = max(height, m.vis.global_.offheight)
+        self.data = mujoco.MjData(m)
         self.width, self.height = width, height
-        self._qpos = np.array([self.model.joint(name).qposadr[0] for name in a2085.JOINT_NAMES])
-        self._renderer = offscreen_renderer(self.model, height, width)
-        self._cameras = {"scene": default_camera(), "wrist": "wrist"}
+        arm = robot.arm
+        self._qpos = np.array([m.joint(name).qposadr[0] for name in arm.joint_names])
+        fingers = arm.gripper.joints if arm.gripper is not None else ()
+        self._fingers = np.array([m.joint(name).qposadr[0] for name in fingers], dtype=int)
+        self._objects = np.array([m.joint(f"object/{o.name}").qposadr[0] for o in objects], dtype=int)
+        self._renderer = offscreen_renderer(m, height, width)
+        self.place(np.array(arm.home), gripper=arm.gripper.open_m if arm.gripper is not None else None)
+        object_bodies = {m.body(f"object/{o.name}").id for o in objects}
+        arm_bodies = [b for b in range(1, m.nbody) if b not in object_bodies]
+        framed = framing_camera(m, self.data, arm_bodies + sorted(object_bodies))
+        self._cameras = {"scene": framed, "wrist": "wrist"}
         self.names = CAMERAS
 
-    def place(self, q: np.ndarray) -> None:
-        self.data.qpos[self._qpos] = q
+    def place(
+        self,
+        q: np.ndarray,
+        objects: tuple[np.ndarray, np.ndarray] | None = None,
+        gripper: float | None = None,
+    ) -> None:
+        """Put the arm at ``q``, the objects at ``objects`` (positions k × 3 and rotations k × 9, base
+        frame) and every finger at ``gripper`` (m) when given."""
+        qpos = self.data.qpos
+        qpos[self._qpos] = q
+        if gripper is not None and np.isfinite(gripper):
+            qpos[self._fingers] = gripper
+        if objects is not None:
+            positions, rotations = objects
+            for adr, position, rotation in zip(self._objects, positions, rotations, strict=True):
+                qpos[adr : adr + 3] = position
+                mujoco.mju_mat2Quat(qpos[adr + 3 : adr + 7], np.ascontiguousarray(rotation, dtype=float))
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)
 

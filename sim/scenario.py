@@ -62,7 +62,7 @@ from typing import Any
 import numpy as np
 
 from robots.errors import ConfigurationError
-from robots.model import arm_facts, load_robot
+from robots.model import DEFAULT_ROBOT, arm_facts, load_robot
 from robots.numerics.rotations import ROTATION_TOLERANCE, rotation_defect
 from robots.obstacles import Obstacle
 from robots.payload import Payload
@@ -112,7 +112,7 @@ class RobotSpec:
     payload_kg: float = 0.0
     payload_com_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     payload_known: bool = True
-    model: str = "a2085"
+    model: str = DEFAULT_ROBOT
 
     def __post_init__(self) -> None:
         arm = arm_facts(self.model)
@@ -285,10 +285,11 @@ class Scenario:
         }
 
 
-def load_scenario(path: str | Path | None = None) -> Scenario:
-    """Parse a scenario JSON file (None → the packaged default). ScenarioFileNotFoundError (a
-    FileNotFoundError too) if the file is missing; ScenarioError if it is not JSON or breaks the schema
-    (the message names the file)."""
+def load_scenario(path: str | Path | None = None, robot: str | None = None) -> Scenario:
+    """Parse a scenario JSON file (None → the packaged default), on the arm ``robot`` when given: it
+    replaces the file's ``robot.model``, and another arm than the file's starts at its own home (the
+    file's ``robot.q0`` is its arm's). ScenarioFileNotFoundError (a FileNotFoundError too) if the file is
+    missing; ScenarioError if it is not JSON or breaks the schema (the message names the file)."""
     if path is None:
         text = resources.files("sim").joinpath("scenarios", DEFAULT_SCENARIO).read_text(encoding="utf-8")
         source = f"packaged scenario {DEFAULT_SCENARIO}"
@@ -302,6 +303,11 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ScenarioError(f"{source}: not valid JSON: {exc}") from None
+    if robot is not None and isinstance(data, dict) and isinstance(data.get("robot", {}), dict):
+        block = dict(data.get("robot", {}))
+        if block.get("model", DEFAULT_ROBOT) != robot:
+            block.pop("q0", None)
+        data["robot"] = {**block, "model": robot}
     try:
         return Scenario.from_dict(data)
     except ScenarioError as exc:
@@ -316,7 +322,7 @@ def _robot(data: Any) -> RobotSpec:
             "payload_com_m", "payload_known")  # fmt: skip
     block = _mapping(data, "robot", keys)
     values: dict[str, Any] = {}
-    model = block.get("model", "a2085")
+    model = block.get("model", DEFAULT_ROBOT)
     if not isinstance(model, str):
         raise ScenarioError(f"robot.model must be an arm's name, got {model!r}")
     try:

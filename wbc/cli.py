@@ -113,7 +113,7 @@ def _scenario(args: argparse.Namespace):
     from sim.scenario import load_scenario
     from wbc.runtime.session import controller_settings
 
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, getattr(args, "robot", None))
     try:
         controller_settings(scenario)
     except ConfigurationError as exc:
@@ -206,6 +206,8 @@ def _slave(args: argparse.Namespace) -> int:
     from wbc.runtime.remote import run_slave
 
     key, link = _link(args, master=False)
+    if args.backend == "hebi" and args.robot is not None:
+        raise ConfigurationError("--robot names a simulated arm: the real arm is the one --config describes")
     if args.backend == "hebi" and args.scenario is not None:
         raise ConfigurationError(
             "teleop slave --backend hebi reads the real cell from --config (a scenario is a simulation)"
@@ -309,7 +311,7 @@ def _replay(args: argparse.Namespace) -> int:
 def _models(args: argparse.Namespace) -> int:
     from wbc.bench.models import main
 
-    return main(args.configs)
+    return main(args.configs, args.robot)
 
 
 def _link_arguments(parser: argparse.ArgumentParser, master: bool) -> None:
@@ -340,6 +342,15 @@ def _link_arguments(parser: argparse.ArgumentParser, master: bool) -> None:
         "--insecure", action="store_true", help="allow a non-loopback address without a key (warned)"
     )
     parser.add_argument("--remote", action="store_true", help="peer on another host: ages from round trips")
+
+
+def _robot_argument(parser: argparse.ArgumentParser) -> None:
+    """``--robot NAME``: the arm, in place of the scenario's ``robot.model`` (robots.model.robot_names)."""
+    parser.add_argument(
+        "--robot",
+        metavar="NAME",
+        help="the arm by name (the scenario's robot.model, else the A-2085-06; a wrong name lists them)",
+    )
 
 
 def _live_arguments(parser: argparse.ArgumentParser) -> None:
@@ -386,6 +397,7 @@ def build_parser() -> argparse.ArgumentParser:
         "paced runs put the simulated Touch in a process of its own",
     )
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
+    _robot_argument(sim)
     add_dataset_options(sim)
     _live_arguments(sim)
     sim.set_defaults(run=_sim)
@@ -420,6 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
         "controller; default: the packaged kit on its table)",
     )
     slave.add_argument("--duration", type=float, help="seconds to run (default: until SIGINT/SIGTERM)")
+    _robot_argument(slave)
     _link_arguments(slave, master=False)
     add_dataset_options(slave)
     _live_arguments(slave)
@@ -466,6 +479,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     models = sub.add_parser("models", help="model cross-check table (Pinocchio vs MuJoCo vs HEBI)")
     models.add_argument("--configs", type=int, default=50, help="random configurations (default 50)")
+    models.add_argument("--robot", metavar="NAME", help="the arm by name (default the A-2085-06)")
     models.set_defaults(run=_models)
     return parser
 

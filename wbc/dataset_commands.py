@@ -86,7 +86,10 @@ def _export(args: argparse.Namespace) -> int:
     missing = sorted(set(DATASET_SIGNALS) - set(signals))
     if missing:
         raise ConfigurationError(f"{args.log}: the log lacks the signals {', '.join(missing)}")
-    root = append_to_dataset(request, signals, scenario.obstacles)
+    from robots.model import load_robot
+
+    robot = load_robot(scenario.robot.model)
+    root = append_to_dataset(request, signals, scenario.obstacles, robot=robot, objects=scenario.objects)
     print(f"exported {len(signals['t'])} cycles of {args.log} into the dataset {root}")
     _print_dataset(root)
     return 0

@@ -25,9 +25,11 @@ of its row; rendering in the 1 kHz loop would cost tens of deadlines per frame (
 The runtime hands the cameras in (:class:`Cameras`; ``sim.render.CameraRig`` renders the MuJoCo
 scene), so this module needs no simulator.
 
-Features (``names`` in info.json): ``observation.state`` — joint positions (rad) and velocities
-(rad/s), tool position (m) and orientation quaternion (w, x, y, z), measured wrist wrench (N, N·m),
-all base frame; ``action`` — the commanded joint reference ``q_ref`` (rad); ``action.tool_target`` —
+Features (``names`` in info.json, :class:`Schema`: the arm's): ``observation.state`` — joint positions
+(rad) and velocities (rad/s), tool position (m) and orientation quaternion (w, x, y, z), measured wrist
+wrench (N, N·m), all base frame, and on an arm with a gripper its opening (``gripper.pos``, one finger's
+travel, m); ``action`` — the commanded joint reference ``q_ref`` (rad), and the gripper's command
+(``gripper``, 0 open to 1 closed); ``action.tool_target`` —
 the retargeted tool target, position and quaternion; ``observation.images.scene`` and
 ``observation.images.wrist``; and LeRobot's ``timestamp``, ``frame_index``, ``episode_index``,
 ``index``, ``task_index``. A wrench reading the sensor layer rejected is NaN; the statistics skip it.
@@ -49,8 +51,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from robots import a2085
+from robots.arms.spec import ArmSpec
 from robots.errors import ConfigurationError
+from robots.model import DEFAULT_ROBOT, arm_facts
 from wbc.record.dataset_edit import Staging, edit
 
 CODEBASE_VERSION = "v3.0"
@@ -62,7 +65,6 @@ DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 TASKS_PATH = "meta/tasks.parquet"
-ROBOT_TYPE = "hebi_a-2085-06"
 #: LeRobot's quantiles (``compute_stats.DEFAULT_QUANTILES``) and their keys.
 QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
 QUANTILE_KEYS = tuple(f"q{int(round(q * 100)):02d}" for q in QUANTILES)
@@ -79,16 +81,46 @@ IMAGE_QUANTILE_SAMPLES = 2048
 IMAGE_QUANTILE_PICTURES = 256
 EPISODE_MODES = ("clutch", "run")
 
-_JOINTS = [name.split("_")[0] for name in a2085.JOINT_NAMES]
 _POSE = ["x", "y", "z", "qw", "qx", "qy", "qz"]
-STATE_NAMES = (
-    [f"{j}.pos" for j in _JOINTS]
-    + [f"{j}.vel" for j in _JOINTS]
-    + [f"tool.{n}" for n in _POSE]
-    + [f"wrench.{n}" for n in ("fx", "fy", "fz", "mx", "my", "mz")]
-)
-ACTION_NAMES = [f"{j}.pos" for j in _JOINTS]
 TARGET_NAMES = [f"tool_target.{n}" for n in _POSE]
+
+
+@dataclass(frozen=True)
+class Schema:
+    """What one arm's vector features are called: its joints' labels, whether it has a gripper, and the
+    dataset's ``robot_type``."""
+
+    joints: tuple[str, ...]
+    gripper: bool
+    robot_type: str
+
+    @classmethod
+    def of(cls, arm: ArmSpec) -> Schema:
+        """An arm's schema: each joint by its name's first word where those are unique (the A-2085-06's
+        ``J1_base`` … are ``J1`` …), else by its whole name."""
+        short = tuple(name.split("_")[0] for name in arm.joint_names)
+        joints = short if len(set(short)) == len(short) else arm.joint_names
+        return cls(joints, arm.gripper is not None, arm.label)
+
+    @property
+    def state_names(self) -> list[str]:
+        return (
+            [f"{j}.pos" for j in self.joints]
+            + [f"{j}.vel" for j in self.joints]
+            + [f"tool.{n}" for n in _POSE]
+            + [f"wrench.{n}" for n in ("fx", "fy", "fz", "mx", "my", "mz")]
+            + (["gripper.pos"] if self.gripper else [])
+        )
+
+    @property
+    def action_names(self) -> list[str]:
+        return [f"{j}.pos" for j in self.joints] + (["gripper"] if self.gripper else [])
+
+
+#: The default arm's schema and names.
+DEFAULT_SCHEMA = Schema.of(arm_facts(DEFAULT_ROBOT))
+STATE_NAMES = DEFAULT_SCHEMA.state_names
+ACTION_NAMES = DEFAULT_SCHEMA.action_names
 INDEX_FEATURES = {
     "timestamp": "float32",
     "frame_index": "int64",
@@ -103,15 +135,21 @@ class DatasetError(ConfigurationError):
 
 
 class Cameras(Protocol):
-    """What renders the dataset's pictures: ``names`` of the cameras, the picture size, ``place(q)``
-    puts the arm at joint positions q, ``render(name)`` returns that camera's height × width × 3 uint8
-    picture of it (valid until the next render)."""
+    """What renders the dataset's pictures: ``names`` of the cameras, the picture size, ``place(q,
+    objects, gripper)`` puts the arm at joint positions q (the objects at their recorded poses and the
+    fingers at their opening, when given), ``render(name)`` returns that camera's height × width × 3
+    uint8 picture of it (valid until the next render)."""
 
     names: tuple[str, ...]
     width: int
     height: int
 
-    def place(self, q: np.ndarray) -> None: ...
+    def place(
+        self,
+        q: np.ndarray,
+        objects: tuple[np.ndarray, np.ndarray] | None = None,
+        gripper: float | None = None,
+    ) -> None: ...
 
     def render(self, camera: str) -> np.ndarray: ...
 
@@ -125,11 +163,15 @@ def camera_names(features: dict[str, dict]) -> list[str]:
     return [key.removeprefix(prefix) for key, ft in features.items() if ft["dtype"] == "video"]
 
 
-def dataset_features(cameras: tuple[str, ...], width: int, height: int) -> dict[str, dict]:
-    """The features of info.json (the video ``info`` blocks are added once a video exists)."""
+def dataset_features(
+    cameras: tuple[str, ...], width: int, height: int, schema: Schema = DEFAULT_SCHEMA
+) -> dict[str, dict]:
+    """The features of info.json for an arm of ``schema`` (the video ``info`` blocks are added once a
+    video exists)."""
+    state, action = schema.state_names, schema.action_names
     features: dict[str, dict] = {
-        "observation.state": {"dtype": "float32", "shape": [len(STATE_NAMES)], "names": STATE_NAMES},
-        "action": {"dtype": "float32", "shape": [len(ACTION_NAMES)], "names": ACTION_NAMES},
+        "observation.state": {"dtype": "float32", "shape": [len(state)], "names": state},
+        "action": {"dtype": "float32", "shape": [len(action)], "names": action},
         "action.tool_target": {"dtype": "float32", "shape": [len(TARGET_NAMES)], "names": TARGET_NAMES},
     }
     for camera in cameras:
@@ -179,8 +221,11 @@ def _quaternions(rotations: np.ndarray) -> np.ndarray:
     return out
 
 
-def frame_features(signals: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndarray]:
-    """The vector features of the frames at ``rows`` (float32)."""
+def frame_features(
+    signals: dict[str, np.ndarray], rows: np.ndarray, schema: Schema = DEFAULT_SCHEMA
+) -> dict[str, np.ndarray]:
+    """The vector features of the frames at ``rows`` (float32), for an arm of ``schema``."""
+    gripper = schema.gripper
     state = np.hstack(
         [
             signals["q"][rows],
@@ -188,12 +233,14 @@ def frame_features(signals: dict[str, np.ndarray], rows: np.ndarray) -> dict[str
             signals["ee_pos"][rows],
             _quaternions(signals["ee_rot"][rows]),
             signals["wrench"][rows],
+            *([signals["gripper_pos"][rows]] if gripper else []),
         ]
     )
+    action = np.hstack([signals["q_ref"][rows], *([signals["gripper"][rows]] if gripper else [])])
     target = np.hstack([signals["target_pos"][rows], _quaternions(signals["target_rot"][rows])])
     return {
         "observation.state": state.astype(np.float32),
-        "action": np.asarray(signals["q_ref"][rows], dtype=np.float32),
+        "action": action.astype(np.float32),
         "action.tool_target": target.astype(np.float32),
     }
 
@@ -429,8 +476,8 @@ def video_info(path: Path) -> dict:
 @dataclass(frozen=True)
 class DatasetRequest:
     """What ``--dataset DIR`` asks: the folder, the task string, one episode per clutch engagement
-    or per run, the success label of the recorded episodes (None: not labelled), the frame rate and
-    the picture size (even, for the video)."""
+    or per run, the success label of the recorded episodes (None: not labelled), the frame rate, the
+    picture size (even, for the video) and the recorded arm's :class:`Schema`."""
 
     root: Path
     task: str
@@ -439,6 +486,7 @@ class DatasetRequest:
     fps: int = DEFAULT_FPS
     width: int = 320
     height: int = 240
+    schema: Schema = DEFAULT_SCHEMA
 
     def __post_init__(self) -> None:
         if not self.task.strip():
@@ -456,7 +504,7 @@ class DatasetRequest:
         if not (Path(self.root) / "meta" / "info.json").exists():
             return None
         info = load_info(self.root)
-        _check_compatible(info, self, dataset_features(cameras, self.width, self.height))
+        _check_compatible(info, self, dataset_features(cameras, self.width, self.height, self.schema))
         return info
 
     def append(self, signals: dict[str, np.ndarray], cameras: Cameras) -> Path:
@@ -508,7 +556,7 @@ def append_recording(request: DatasetRequest, signals: dict[str, np.ndarray], ca
 def _new_info(request: DatasetRequest, features: dict) -> dict:
     return {
         "codebase_version": CODEBASE_VERSION,
-        "robot_type": ROBOT_TYPE,
+        "robot_type": request.schema.robot_type,
         "total_episodes": 0,
         "total_frames": 0,
         "total_tasks": 0,
@@ -535,7 +583,9 @@ def _stage_append(
     root = Path(request.root)
     info = request.check(cameras.names)
     if info is None:
-        info = _new_info(request, dataset_features(cameras.names, request.width, request.height))
+        info = _new_info(
+            request, dataset_features(cameras.names, request.width, request.height, request.schema)
+        )
     features = info["features"]
     previous = read_episodes(root)
     previous_rows = previous.to_pylist() if previous is not None else []
@@ -564,7 +614,7 @@ def _stage_append(
             videos[camera] = VideoWriter(staging.path(path), request.width, request.height, request.fps)
         for k, rows in enumerate(episodes):
             length = len(rows)
-            vectors = frame_features(signals, rows)
+            vectors = frame_features(signals, rows, request.schema)
             frame_index = np.arange(length)
             indices = {
                 "timestamp": (frame_index / request.fps).astype(np.float32),
@@ -576,8 +626,16 @@ def _stage_append(
             image_stats = {camera: ImageStats() for camera in names}
             start_frames = {camera: videos[camera].frames for camera in names}
             q = signals["q"]
+            poses = (signals["objects_pos"], signals["objects_rot"]) if "objects_pos" in signals else None
+            opening = signals.get("gripper_pos")
             for row in rows:
-                cameras.place(q[row])
+                cameras.place(
+                    q[row],
+                    (poses[0][row].reshape(-1, 3), poses[1][row].reshape(-1, 9))
+                    if poses is not None
+                    else None,
+                    float(opening[row, 0]) if opening is not None else None,
+                )
                 for camera in names:
                     image = cameras.render(camera)
                     videos[camera].add(image)

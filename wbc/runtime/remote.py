@@ -310,8 +310,8 @@ def run_slave(
     real arm ("hebi") takes its modules, cell, workspace and settings from ``arm_config`` (None: the
     packaged config), never from the simulation's scenario; it is parked before its modules are
     released, however the loop ends, and an exception in the loop is then raised as a SessionError."""
-    prepare_outputs(dataset)
-    robot = load_robot()
+    robot = load_robot(scenario.robot.model) if backend == "mujoco" else load_robot()
+    prepare_outputs(dataset, robot=robot)
     table = Table()
     arm: Backend
     world: MujocoWorld | None = None
@@ -468,5 +468,6 @@ def run_slave(
         layout_path(out_dir / RECORDING).unlink(missing_ok=True)
     if dataset is not None:
         log = out_dir / "log.mcap" if out_dir is not None else None
-        metrics["dataset"] = str(append_to_dataset(dataset, signals, cell, log))
+        objects = scenario.objects if world is not None else ()
+        metrics["dataset"] = str(append_to_dataset(dataset, signals, cell, log, robot, objects))
     return metrics

@@ -15,6 +15,7 @@ it), so such a run is reproducible.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -27,10 +28,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from robots.interfaces import Backend
-from robots.model import RobotModel, arm_facts, load_robot
+from robots.model import DEFAULT_ROBOT, RobotModel, arm_facts, load_robot
 from robots.numerics.finite import all_finite
 from robots.obstacles import Obstacle, as_modelled
 from sim.network import ImpairedLink, NetworkConfig
+from sim.objects import SceneObject
 from sim.scenario import Scenario
 from sim.touch_sim import SimulatedTouch
 from sim.world import MujocoWorld, Table
@@ -279,8 +281,8 @@ def run_sim(
     the duration; SIGINT or SIGTERM ends the loop after the current cycle and everything recorded
     until then is evaluated and written, as at the end of the scenario.
     """
-    prepare_outputs(dataset, video and out_dir is not None)
     robot = robot if robot is not None else load_robot(scenario.robot.model)
+    prepare_outputs(dataset, video and out_dir is not None, robot)
     settings = controller_settings(scenario)
     dt = settings.dt
     table = Table()
@@ -463,24 +465,36 @@ def run_sim(
         layout_path(out_dir / RECORDING).unlink(missing_ok=True)
     if dataset is not None:
         log = run.paths.get("log")
-        run.paths["dataset"] = append_to_dataset(dataset, signals, scenario.obstacles, log)
+        run.paths["dataset"] = append_to_dataset(
+            dataset, signals, scenario.obstacles, log, robot, scenario.objects
+        )
     return run
 
 
-def prepare_outputs(dataset: DatasetRequest | None, video: bool = False) -> None:
-    """Before a session: refuse a dataset it could not be appended to (another rate or features:
-    DatasetError, one line) and make sure its pictures can be rendered here (a dataset's, ``video``'s:
-    OffscreenUnavailable, one line saying what to install), so that no session is recorded only to be
-    refused at its end."""
+def prepare_outputs(
+    dataset: DatasetRequest | None, video: bool = False, robot: RobotModel | None = None
+) -> None:
+    """Before a session: refuse a dataset it could not be appended to (another rate, or features: another
+    arm's, ``robot``'s by default the default arm: DatasetError, one line) and make sure its pictures
+    can be rendered here (a dataset's, ``video``'s: OffscreenUnavailable, one line saying what to
+    install), so that no session is recorded only to be refused at its end."""
     if dataset is None and not video:
         return
     from sim.render import CAMERAS, check_offscreen
 
     if dataset is not None:
-        dataset.check(CAMERAS)
+        for_arm(dataset, robot).check(CAMERAS)
         check_offscreen(dataset.width, dataset.height)
     else:
         check_offscreen()
+
+
+def for_arm(request: DatasetRequest, robot: RobotModel | None) -> DatasetRequest:
+    """``request`` for a recording of ``robot`` (None: the default arm): its features' names."""
+    from wbc.record.dataset import Schema
+
+    arm = robot.arm if robot is not None and robot.arm is not None else arm_facts(DEFAULT_ROBOT)
+    return dataclasses.replace(request, schema=Schema.of(arm))
 
 
 def append_to_dataset(
@@ -488,15 +502,19 @@ def append_to_dataset(
     signals: dict[str, np.ndarray],
     obstacles: tuple[Obstacle, ...],
     log: Path | None = None,
+    robot: RobotModel | None = None,
+    objects: tuple[SceneObject, ...] = (),
 ) -> Path:
-    """Append a recorded run to a LeRobot dataset, its pictures rendered from the recorded joint
-    positions in the scenario's scene (:class:`sim.render.CameraRig`), after the run. If the append
-    fails to write (a full disk) the dataset is as it was, and the error names ``log``, the run's
-    MCAP log, from which ``teleop export`` can append it later."""
+    """Append a recorded run of ``robot`` (None: the default arm) to a LeRobot dataset, its pictures
+    rendered from the recorded joint positions, objects' poses and fingers' opening in the scenario's
+    scene (:class:`sim.render.CameraRig`), after the run. If the append fails to write (a full disk)
+    the dataset is as it was, and the error names ``log``, the run's MCAP log, from which ``teleop
+    export`` can append it later."""
     from sim.render import CameraRig
     from wbc.record.dataset_edit import DatasetWriteError
 
-    cameras = CameraRig(obstacles, request.width, request.height)
+    request = for_arm(request, robot)
+    cameras = CameraRig(obstacles, request.width, request.height, robot, objects)
     try:
         return request.append(signals, cameras)
     except DatasetWriteError as error:

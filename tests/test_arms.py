@@ -1,0 +1,204 @@
+"""Every arm the package knows: its description loaded, its twin against its model, the IK and the torque
+layer on it, and the refusals of a description the controller cannot drive."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from robots.arms.description import DescriptionError, check_drivable
+from robots.configuration import Configuration
+from robots.interfaces import ArmCommand
+from robots.model import load_robot, robot_names
+from robots.mujoco_model import EE_SITE, GRIPPER_ACTUATOR, TOOL_SITE, arm_model
+from sim.kit import KitSpec
+from sim.world import MujocoWorld
+from tasks import ConfigurationLimit, FrameTask, PostureTask, VelocityLimit
+from wbc.control.settings import ControllerSettings
+from wbc.control.torque import TorqueController
+from wbc.ik.differential import IKStatus
+from wbc.ik.native import NativeIK
+
+ARMS = robot_names()
+
+
+@pytest.fixture(scope="module", params=ARMS)
+def arm(request):
+    robot = load_robot(request.param)
+    model = arm_model(robot)
+    return robot, model
+
+
+def _place(model: mujoco.MjModel, data: mujoco.MjData, robot, q: np.ndarray) -> None:
+    """The twin at the driven joints q, its fingers where the controller's model holds them (open)."""
+    for name, value in zip(robot.arm.joint_names, q, strict=True):
+        data.qpos[model.jnt_qposadr[model.joint(name).id]] = value
+    if robot.arm.gripper is not None:
+        for name in robot.arm.gripper.joints:
+            data.qpos[model.jnt_qposadr[model.joint(name).id]] = robot.arm.gripper.open_m
+    mujoco.mj_forward(model, data)
+
+
+def test_the_known_arms():
+    assert {"a2085", "a2085_gripper", "panda", "ur5"} <= set(ARMS)
+    assert load_robot("panda").nq == 7 and load_robot("ur5").nq == 6
+
+
+def test_an_arm_is_its_description(arm):
+    robot, model = arm
+    spec = robot.arm
+    assert tuple(robot.model.names[1:]) == spec.joint_names  # driven joints only, fingers locked
+    limits = robot.limits
+    assert np.all(limits.position_lower <= spec.home) and np.all(np.array(spec.home) <= limits.position_upper)
+    assert np.all(limits.effort > 0) and np.all(limits.velocity > 0)
+    for geom in robot.collision_model.geometryObjects:  # the IK's dampers need primitives
+        assert type(geom.geometry).__name__ in {"Box", "Cylinder", "Sphere", "Capsule"}, geom.name
+    tool = robot.frame_id(robot.tool_frame)
+    spheres = [g for g in robot.collision_model.geometryObjects if g.parentFrame == tool]
+    assert [g.geometry.radius for g in spheres] == [spec.tool_radius]
+    # The twin drives the same joints with the spec's drive and the URDF's limits.
+    dof = [model.jnt_dofadr[model.joint(name).id] for name in spec.joint_names]
+    np.testing.assert_array_equal(model.dof_armature[dof], spec.armature)
+    np.testing.assert_array_equal(model.dof_damping[dof], spec.damping)
+    ranges = np.array([model.actuator(name).ctrlrange for name in spec.joint_names])
+    np.testing.assert_array_equal(ranges, np.column_stack([-limits.effort, limits.effort]))
+    if spec.gripper is not None:
+        servo = model.actuator(GRIPPER_ACTUATOR)
+        np.testing.assert_array_equal(servo.forcerange, [-spec.gripper.force_n, spec.gripper.force_n])
+
+
+def test_the_twin_agrees_with_the_model(arm):
+    """Poses, Jacobians, mass matrices and gravity at random configurations: one description, two loaders."""
+    robot, model = arm
+    data = mujoco.MjData(model)
+    spec, limits = robot.arm, robot.limits
+    dof = [model.jnt_dofadr[model.joint(name).id] for name in spec.joint_names]
+    n = robot.nq
+    sites = {EE_SITE: robot.frame_id(robot.ee_frame), TOOL_SITE: robot.frame_id(robot.tool_frame)}
+    low, high = np.maximum(limits.position_lower, -np.pi), np.minimum(limits.position_upper, np.pi)
+    for q in np.random.default_rng(21).uniform(low, high, size=(12, n)):
+        _place(model, data, robot, q)
+        config = Configuration(robot, q)
+        for site, frame in sites.items():
+            placement = config.get_transform(frame)
+            s = model.site(site).id
+            np.testing.assert_allclose(data.site_xpos[s], placement.translation, atol=1e-9)
+            np.testing.assert_allclose(data.site_xmat[s].reshape(3, 3), placement.rotation, atol=1e-9)
+            jac_p, jac_r = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+            mujoco.mj_jacSite(model, data, jac_p, jac_r, s)
+            jac = config.get_frame_jacobian(frame, pin.LOCAL_WORLD_ALIGNED)
+            np.testing.assert_allclose(jac, np.vstack([jac_p, jac_r])[:, dof], atol=1e-9)
+        full = np.zeros((model.nv, model.nv))
+        mujoco.mj_fullM(model, data, full)
+        mass = pin.crba(robot.model, config.data, q)
+        mass = np.triu(mass) + np.triu(mass, 1).T
+        np.testing.assert_allclose(full[np.ix_(dof, dof)] - np.diag(spec.armature), mass, atol=1e-7)
+        gravity = pin.computeGeneralizedGravity(robot.model, config.data, q)
+        np.testing.assert_allclose(data.qfrc_bias[dof], gravity, atol=1e-6)
+
+
+def test_the_ik_reaches_a_pose_within_the_limits(arm):
+    """The QP from home to the tool pose of a configuration 0.3 rad away: it gets there, and every
+    step stays within the position and velocity limits."""
+    robot, _ = arm
+    limits = robot.limits
+    home = np.array(robot.arm.home)
+    rng = np.random.default_rng(7)
+    goal_q = np.clip(
+        home + rng.uniform(-0.3, 0.3, robot.nq), limits.position_lower + 0.05, limits.position_upper - 0.05
+    )
+    goal = Configuration(robot, goal_q).get_transform(robot.frame_id(robot.tool_frame))
+    config = Configuration(robot, home)
+    task = FrameTask(robot.tool_frame, 1.0, 0.5, gain=0.25, lm_damping=1.0)
+    task.set_target(goal.translation.copy(), goal.rotation.copy())
+    posture = PostureTask(1e-3)
+    posture.set_target(home)
+    ik = NativeIK(config, [task, posture], limits=[VelocityLimit(limits), ConfigurationLimit(limits)])
+    dt = 0.001
+    for _ in range(3000):
+        result = ik.solve(config, dt)
+        assert result.status is IKStatus.SOLVED
+        assert np.all(np.abs(result.v) <= limits.velocity * (1 + 1e-6))
+        config.integrate_inplace(result.v, dt)
+        assert np.all(config.q >= limits.position_lower - 1e-9) and np.all(
+            config.q <= limits.position_upper + 1e-9
+        )
+    reached = config.get_transform(robot.frame_id(robot.tool_frame))
+    assert np.linalg.norm(reached.translation - goal.translation) < 1e-4
+    assert np.linalg.norm(pin.log3(reached.rotation.T @ goal.rotation)) < 1e-3
+
+
+def _torque_controller(robot) -> TorqueController:
+    settings = ControllerSettings().with_overrides(robot.arm.controller)
+    return TorqueController(robot, settings.torque)
+
+
+def test_the_torque_model_is_the_twins_inverse_dynamics(arm):
+    """τ_model = M q̈ + C q̇ + g + B q̇ with the spec's armature and damping, against MuJoCo's mj_inverse."""
+    robot, model = arm
+    data = mujoco.MjData(model)
+    controller = _torque_controller(robot)
+    dof = [model.jnt_dofadr[model.joint(name).id] for name in robot.arm.joint_names]
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        q, dq, ddq = (rng.uniform(-1, 1, robot.nq) for _ in range(3))
+        _place(model, data, robot, np.clip(q, robot.limits.position_lower, robot.limits.position_upper))
+        q = data.qpos[[model.jnt_qposadr[model.joint(n).id] for n in robot.arm.joint_names]].copy()
+        data.qvel[:], data.qacc[:] = 0.0, 0.0
+        data.qvel[dof], data.qacc[dof] = dq, ddq
+        mujoco.mj_inverse(model, data)
+        np.testing.assert_allclose(controller.inverse_dynamics(q, dq, ddq), data.qfrc_inverse[dof], atol=1e-6)
+
+
+def test_the_torque_layer_holds_home_and_tracks_a_motion(arm):
+    """On the twin (exact sensing, no delay): home held under gravity to 1 mrad for 1 s, then a 0.1 rad,
+    0.5 Hz sine on every joint followed within 0.5° RMS, never saturating."""
+    robot, _ = arm
+    world = MujocoWorld(kit=KitSpec.ideal(), robot=robot)
+    controller = _torque_controller(robot)
+    home = np.array(robot.arm.home)
+    state = world.reset(home)
+    zero = np.zeros(robot.nq)
+    command = ArmCommand(tau=np.zeros(robot.nq))
+    held = []
+    for _ in range(1000):
+        command.tau[:] = controller.compute(state.q, state.dq, home, zero, zero)
+        world.write(command)
+        world.step()
+        state = world.read()
+        held.append(np.abs(state.q - home).max())
+    assert max(held) < 1e-3, f"home drifted {max(held):.2e} rad"
+    w = 2 * np.pi * 0.5
+    errors = []
+    for k in range(2000):
+        t = k * world.dt
+        q_ref = home + 0.1 * np.sin(w * t)
+        dq_ref = np.full(robot.nq, 0.1 * w * np.cos(w * t))
+        ddq_ref = np.full(robot.nq, -0.1 * w * w * np.sin(w * t))
+        command.tau[:] = controller.compute(state.q, state.dq, q_ref, dq_ref, ddq_ref)
+        world.write(command)
+        world.step()
+        state = world.read()
+        errors.append(state.q - (home + 0.1 * np.sin(w * (t + world.dt))))
+    rms = float(np.degrees(np.sqrt(np.mean(np.square(errors)))))
+    assert rms < 0.5, f"{robot.name}: {rms:.3f}° RMS"
+    assert controller.counters.saturated == 0
+
+
+def test_a_description_without_effort_limits_or_inertias_is_refused():
+    urdf = ET.fromstring(
+        '<robot name="r"><link name="a"/><link name="b"><inertial><mass value="1"/></inertial></link>'
+        '<link name="c"/>'
+        '<joint name="j1" type="revolute"><parent link="a"/><child link="b"/><limit effort="0" velocity="1"/>'
+        '</joint><joint name="j2" type="revolute"><parent link="b"/><child link="c"/>'
+        '<limit effort="5" velocity="1"/></joint></robot>'
+    )
+    with pytest.raises(DescriptionError, match="joint 'j1' has no effort limit") as error:
+        check_drivable(urdf, ("j1", "j2"), "r")
+    assert "\n" not in str(error.value)
+    with pytest.raises(DescriptionError, match="link 'c' has no inertia"):
+        check_drivable(urdf, ("j2",), "r")
