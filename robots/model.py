@@ -21,7 +21,8 @@ from robots.payload import Payload, with_payload
 
 @dataclass(frozen=True)
 class RobotModel:
-    """Everything fixed about one arm: kinematics/dynamics, collision geometry, limits, frames."""
+    """Everything fixed about one arm: kinematics/dynamics, collision geometry, limits, frames;
+    ``urdf_path`` is its description's file (what was loaded is :attr:`robots.arms.spec.ArmSpec.urdf`)."""
 
     name: str
     urdf_path: Path
@@ -74,7 +75,7 @@ def load_a2085(gripper: bool = False) -> RobotModel:
 def load_described(name: str) -> RobotModel:
     """An arm from its URDF + SRDF and ``robots/data/<name>.json`` (:mod:`robots.arms.description`); the
     position, velocity and effort limits are the URDF's, acceleration and jerk the data file's."""
-    from robots.arms.description import data_file, load_spec, reduced_model
+    from robots.arms.description import load_spec, reduced_model, urdf_file
 
     spec, extra = load_spec(name)
     model, collision = reduced_model(spec)
@@ -88,7 +89,7 @@ def load_described(name: str) -> RobotModel:
         effort=model.effortLimit.copy(),
     )
     return RobotModel(
-        name, data_file(name), model, collision, limits, spec.ee_frame, spec.tool_frame, arm=spec
+        name, urdf_file(name), model, collision, limits, spec.ee_frame, spec.tool_frame, arm=spec
     )
 
 

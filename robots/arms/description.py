@@ -175,6 +175,13 @@ def _springs(block: Any, effort: np.ndarray, name: str) -> tuple[SpringSpec, ...
     return tuple(torque_sensor(float(e), r, float(gain), s) for e, r, s in rows)
 
 
+def urdf_file(name: str) -> Path:
+    """The arm ``name``'s URDF file as its description package ships it (:attr:`ArmSpec.urdf` is its text
+    with the package paths resolved, the meshes as boxes and the tool added)."""
+    described = json.loads(data_file(name).read_text())["description"]
+    return package_root(described["package"]) / described["urdf"]
+
+
 def load_spec(name: str) -> tuple[ArmSpec, dict[str, Any]]:
     """The arm ``name``'s spec from its data file and description, and the data file's ``limits``."""
     path = data_file(name)

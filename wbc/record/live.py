@@ -36,6 +36,7 @@ more; :meth:`LiveStream.close` then reports None, and the session goes on and wr
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import math
 import os
 import signal
@@ -55,10 +56,11 @@ import numpy as np
 
 from robots.errors import DeviceUnavailableError
 
-#: The signals a live frame carries (name → values), bound by the runtime; see :class:`LiveStream`.
+#: The signals a live frame carries (name → values; 0: one per joint, or per object), bound by the
+#: runtime; see :class:`LiveStream`. The objects' poses are bound only where there are objects.
 LIVE_SIGNALS = {
-    "q": 6,  # measured joint positions (rad)
-    "q_ref": 6,  # the smoothed joint reference (rad)
+    "q": 0,  # measured joint positions (rad)
+    "q_ref": 0,  # the smoothed joint reference (rad)
     "target_pos": 3,  # tool target (m, base frame)
     "target_rot": 9,  # tool target orientation (row-major 3×3)
     "ee_pos": 3,  # measured tool point (m)
@@ -69,7 +71,10 @@ LIVE_SIGNALS = {
     "hold": 1,
     "cycle_us": 1,  # the controller's compute time this cycle (µs)
     "loop_us": 1,  # the loop iteration's whole work, the previous cycle (µs; NaN unpaced)
+    "objects_pos": 0,  # the objects' positions (m, base frame, k × 3)
+    "objects_rot": 0,  # their rotations (row-major 3×3 each, k × 9)
 }
+OPTIONAL_SIGNALS = ("objects_pos", "objects_rot")
 #: Default stream rate (Hz): smooth to the eye, 20 loop cycles per frame at 1 kHz.
 DEFAULT_RATE_HZ = 50.0
 #: How long the live process may take to start (imports, servers, the URDF) before it counts as failed (s).
@@ -111,13 +116,15 @@ class Primitive:
 @dataclass(frozen=True)
 class LiveScene:
     """What the viewer draws besides the stream: the arm's URDF (geometry and kinematic tree), each
-    link's colour, the static primitives (table, obstacles), and the master→robot rotation and
-    force scale that map the Touch's force back to the base frame (f_robot = R·f_master / scale)."""
+    link's colour, the static primitives (table, obstacles), the objects (their shapes; their poses come
+    with every frame, in order), and the master→robot rotation and force scale that map the Touch's
+    force back to the base frame (f_robot = R·f_master / scale)."""
 
     urdf: Path
     joint_names: tuple[str, ...]
     link_rgba: Mapping[str, tuple[float, float, float, float]] = field(default_factory=dict)
     primitives: tuple[Primitive, ...] = ()
+    objects: tuple[Primitive, ...] = ()
     rotation: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
     force_scale: float = 1.0
 
@@ -198,11 +205,13 @@ class LiveStream:
         sources: list[np.ndarray] = []
         column = 1  # column 0 is t
         for name, width in LIVE_SIGNALS.items():
-            if name in scalars:
+            if name in scalars or (name in OPTIONAL_SIGNALS and name not in signals):
                 continue
             if name not in signals:
                 raise ValueError(f"live view: signal {name!r} is not bound")
             flat = signals[name].reshape(-1)
+            if width == 0:
+                width = flat.size
             if flat.size != width:
                 raise ValueError(f"live view: signal {name!r} has {flat.size} values, expected {width}")
             layout[name] = (column, width)
@@ -496,7 +505,9 @@ class _Painter:
                         static=True,
                     )
 
-    def _log_primitive(self, p: Primitive) -> None:
+    def _log_primitive(self, p: Primitive, path: str | None = None, frame=None) -> None:
+        """Log ``p`` at ``path`` (default ``/scene/<name>``, static), in ``frame`` (default the base's);
+        an object's, given its path and frame, changes with time."""
         rr = self.rr
         colour = [_rgba8(p.rgba)]
         solid = rr.components.FillMode.Solid
@@ -534,7 +545,9 @@ class _Painter:
             )
         else:
             raise LiveViewError(f"scene primitive {p.name!r}: unknown kind {p.kind!r}")
-        self.rec.log(f"/scene/{p.name}", shape, rr.CoordinateFrame("base_link"), static=True)
+        moving = path is not None
+        frame = frame if frame is not None else rr.CoordinateFrame("base_link")
+        self.rec.log(path if moving else f"/scene/{p.name}", shape, frame, static=not moving)
 
     def paint(self, row: np.ndarray) -> None:
         """Log one frame (a copied ring row)."""
@@ -579,6 +592,10 @@ class _Painter:
             frame,
         )
         rec.log("/scene/tracking_error", rr.LineStrips3D([[tool, target]], colors=[[250, 220, 60]]), frame)
+        if self.job.scene.objects and "objects_pos" in layout:
+            self._log_objects(
+                value("objects_pos").reshape(-1, 3), value("objects_rot").reshape(-1, 3, 3), frame
+            )
         contact = value("contact_force")
         reflected = self.rotation @ value("master_force") / self.force_scale
         for path, force, rgb in (
@@ -597,6 +614,14 @@ class _Painter:
         rec.log("/plots/force", rr.Scalars(forces))
         rec.log("/plots/timing", rr.Scalars((value("cycle_us")[0], value("loop_us")[0])))
         self.frames += 1
+
+    def _log_objects(self, positions: np.ndarray, rotations: np.ndarray, frame) -> None:
+        """The objects at this frame's poses, each as the primitive of its kind."""
+        for p, position, rotation in zip(self.job.scene.objects, positions, rotations, strict=True):
+            placed = dataclasses.replace(
+                p, pos=tuple(float(v) for v in position), quat_xyzw=_matrix_quat(rotation)
+            )
+            self._log_primitive(placed, path=f"/scene/objects/{p.name}", frame=frame)
 
     def close(self) -> None:
         self.rec.flush()
@@ -617,6 +642,25 @@ def _quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         ],
         axis=1,
     )
+
+
+def _matrix_quat(rotation: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a 3×3 rotation (Shepperd's method: the largest of w, x, y, z first)."""
+    m = rotation
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    if trace > 0:
+        s = 2.0 * math.sqrt(1.0 + trace)
+        w, x, y, z = s / 4, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        w, x, y, z = (m[2, 1] - m[1, 2]) / s, s / 4, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, s / 4, (m[1, 2] + m[2, 1]) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4
+    return float(x), float(y), float(z), float(w)
 
 
 def _quat_matrix(xyzw: tuple[float, float, float, float]) -> np.ndarray:

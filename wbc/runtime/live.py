@@ -9,7 +9,10 @@ the viewer draws what MuJoCo simulates — not a second description kept in step
 
 from __future__ import annotations
 
+import dataclasses
 import sys
+import tempfile
+import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +21,7 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
-from robots import a2085
+from robots.model import RobotModel, load_robot
 from wbc.record.live import DEFAULT_RATE_HZ, LOOPBACK, LiveScene, LiveStream, Primitive
 
 if TYPE_CHECKING:
@@ -44,36 +47,68 @@ class LiveOptions:
     announce: Callable[[str], None] = lambda url: print(f"live view: open {url}", file=sys.stderr, flush=True)
 
 
-def scene_from_model(model: mujoco.MjModel, rotation: np.ndarray, force_scale: float) -> LiveScene:
-    """The live scene of a compiled :func:`sim.world.scene_spec` model: the URDF's links in their
-    MuJoCo colours, and every world geom but the floor plane (the table and the obstacles)."""
+def _primitive(model: mujoco.MjModel, g: int) -> Primitive | None:
+    """Geom ``g`` as a live primitive at its model pose (None: a kind the viewer does not draw)."""
+    kind = _KINDS.get(int(model.geom_type[g]))
+    if kind is None:  # the floor plane: the viewer's grid stands for it
+        return None
+    w, x, y, z = (float(v) for v in model.geom_quat[g])
+    return Primitive(
+        name=model.geom(g).name.replace("/", "_") or f"geom_{g}",
+        kind=kind,
+        size=tuple(float(s) for s in model.geom_size[g]),
+        pos=tuple(float(p) for p in model.geom_pos[g]),
+        quat_xyzw=(x, y, z, w),
+        rgba=tuple(float(c) for c in model.geom_rgba[g]),
+    )
+
+
+def live_urdf(robot: RobotModel, folder: Path) -> Path:
+    """The arm's description as the viewer loads it, written into ``folder``: its URDF text less the
+    ``<visual>`` elements (the viewer draws the collision shapes, in MuJoCo's colours)."""
+    root = ET.fromstring(robot.arm.urdf)
+    for link in root.findall("link"):
+        for visual in link.findall("visual"):
+            link.remove(visual)
+    path = folder / f"{robot.arm.name}.urdf"
+    path.write_text(ET.tostring(root, encoding="unicode"))
+    return path
+
+
+def scene_from_model(
+    model: mujoco.MjModel,
+    rotation: np.ndarray,
+    force_scale: float,
+    robot: RobotModel | None = None,
+    urdf: Path | None = None,
+) -> LiveScene:
+    """The live scene of a compiled :func:`sim.world.scene_spec` model of ``robot`` (default the
+    A-2085-06), whose viewer URDF is ``urdf`` (default its committed one): the URDF's links in their
+    MuJoCo colours, every world geom but the floor plane (the table and the obstacles), and the objects'
+    shapes (bodies ``object/<name>``, in the order of their poses)."""
+    robot = robot if robot is not None else load_robot()
     link_rgba: dict[str, tuple[float, float, float, float]] = {}
-    primitives = []
+    primitives, objects = [], []
     for g in range(model.ngeom):
         body = int(model.geom_bodyid[g])
-        rgba = tuple(float(c) for c in model.geom_rgba[g])
-        if body != 0:
-            link_rgba.setdefault(model.body(body).name, rgba)
-            continue
-        kind = _KINDS.get(int(model.geom_type[g]))
-        if kind is None:  # the floor plane: the viewer's grid stands for it
-            continue
-        w, x, y, z = (float(v) for v in model.geom_quat[g])
-        primitives.append(
-            Primitive(
-                name=model.geom(g).name.replace("/", "_") or f"geom_{g}",
-                kind=kind,
-                size=tuple(float(s) for s in model.geom_size[g]),
-                pos=tuple(float(p) for p in model.geom_pos[g]),
-                quat_xyzw=(x, y, z, w),
-                rgba=rgba,
-            )
-        )
+        if model.body(body).name.startswith("object/"):
+            primitive = _primitive(model, g)
+            if primitive is not None:
+                objects.append(
+                    dataclasses.replace(primitive, pos=(0.0, 0.0, 0.0), quat_xyzw=(0.0, 0.0, 0.0, 1.0))
+                )
+        elif body != 0:
+            link_rgba.setdefault(model.body(body).name, tuple(float(c) for c in model.geom_rgba[g]))
+        else:
+            primitive = _primitive(model, g)
+            if primitive is not None:
+                primitives.append(primitive)
     return LiveScene(
-        urdf=a2085.URDF_PATH,
-        joint_names=a2085.JOINT_NAMES,
+        urdf=urdf if urdf is not None else robot.urdf_path,
+        joint_names=robot.arm.joint_names,
         link_rgba=link_rgba,
         primitives=tuple(primitives),
+        objects=tuple(objects),
         rotation=tuple(float(v) for v in np.asarray(rotation).ravel()),
         force_scale=float(force_scale),
     )
@@ -93,6 +128,8 @@ def open_live(
     controller = station.controller
     out = controller.output
     state = station.state  # the backend refills this same object every cycle
+    backend = station.backend
+    objects = getattr(backend, "object_pos", None)
     signals = {
         "q": state.q,
         "q_ref": controller.joint_reference.reference.q,
@@ -106,17 +143,22 @@ def open_live(
         "hold": out.flags[1:2],
         "cycle_us": out.compute_us,
     }
+    if objects is not None and len(objects):
+        signals["objects_pos"], signals["objects_rot"] = backend.object_pos, backend.object_rot
     settings = controller.settings
-    scene = scene_from_model(model, settings.retarget.rotation_matrix, settings.force.scale)
-    stream = LiveStream(
-        scene,
-        signals,
-        settings.dt,
-        scalars={"loop_us": loop_us},
-        rate_hz=options.rate_hz,
-        cycles=cycles,
-        rrd_path=options.rrd_path,
-        host=options.host,
-    )
+    robot = controller.robot
+    with tempfile.TemporaryDirectory(prefix="wbc-live-") as folder:  # read by the viewer before it is ready
+        urdf = live_urdf(robot, Path(folder)) if robot.arm is not None else None
+        scene = scene_from_model(model, settings.retarget.rotation_matrix, settings.force.scale, robot, urdf)
+        stream = LiveStream(
+            scene,
+            signals,
+            settings.dt,
+            scalars={"loop_us": loop_us},
+            rate_hz=options.rate_hz,
+            cycles=cycles,
+            rrd_path=options.rrd_path,
+            host=options.host,
+        )
     options.announce(stream.url)
     return stream
