@@ -143,7 +143,8 @@ def joint_limits() -> JointLimits:
 # X5-1 in a housing on the flange drives two fingers 0–40 mm each (80 mm between them), 20 N each at most
 # (the X5-1's 2.5 N·m through the mechanism, limited), at 50 mm/s. The housing weighs the X5-1 and its
 # mechanism, each finger 30 g. The tool point, the centre of a 10 mm sphere that may touch contact
-# obstacles, sits on the axis 3 mm short of the fingertips, the sphere reaching 7 mm beyond them.
+# obstacles, sits on the axis 2 mm beyond the fingertips, the sphere reaching 12 mm beyond them: more
+# than the 10 mm the IK keeps every other link off a contact obstacle, so the sphere is what touches it.
 GRIPPER = GripperSpec(
     joints=("finger_left_joint", "finger_right_joint"),
     open_m=0.04,
@@ -170,11 +171,9 @@ GRIPPER_TORQUE = {
 }
 #: The home with the gripper: the kit's home moved (J2, J3, J4) so that the tool point, 10 cm farther out
 #: than the ball, stands 0.20 m above the table instead of 0.04, pointing down as at the kit's home.
-GRIPPER_HOME = (0.0008, 1.3965, 1.4814, 1.6848, -1.57, 0.0008)
+GRIPPER_HOME = (0.0008, 1.3981, 1.4677, 1.6696, -1.57, 0.0008)
 #: The tool point along the flange axis (m, flange frame).
-GRIPPER_TOOL_Z = (
-    GRIPPER_MOUNT_Z + GRIPPER_HOUSING_SIZE[2] + GRIPPER_FINGER_SIZE[2] - GRIPPER_TOOL_RADIUS + 0.007
-)
+GRIPPER_TOOL_Z = GRIPPER_MOUNT_Z + GRIPPER_HOUSING_SIZE[2] + GRIPPER_FINGER_SIZE[2] + 0.002
 
 #: A command crosses the modules' Ethernet and their firmware's cycle: one cycle of the bus each way at
 #: 1 kHz (docs/feel.md).

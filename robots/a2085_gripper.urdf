@@ -73,7 +73,7 @@
     <collision><origin xyz="0.0 -0.006 0.03" rpy="0 0 0"/><geometry><box size="0.02 0.012 0.06"/></geometry></collision>
   </link>
   <joint name="finger_right_joint" type="prismatic"><parent link="gripper_housing"/><child link="finger_right"/><origin xyz="0.0 0.0 0.05" rpy="0 0 0"/><axis xyz="0.0 -1.0 0.0"/><limit lower="0.0" upper="0.04" effort="20.0" velocity="0.05"/></joint>
-  <joint name="tool_mount" type="fixed"><parent link="gripper_housing"/><child link="tool_tip"/><origin xyz="0.0 0.0 0.10700000000000001" rpy="0.0 0.0 0.0"/></joint>
+  <joint name="tool_mount" type="fixed"><parent link="gripper_housing"/><child link="tool_tip"/><origin xyz="0.0 0.0 0.112" rpy="0.0 0.0 0.0"/></joint>
   <link name="tool_tip">
     <collision><origin xyz="0.0 0.0 0.0" rpy="0 0 0"/><geometry><sphere radius="0.01"/></geometry></collision>
   </link>

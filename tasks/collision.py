@@ -119,12 +119,26 @@ def _joint_reach(model: pin.Model, geoms) -> np.ndarray:
     return reach
 
 
+def srdf_link(model: pin.Model, frame: int, named: set[str]) -> str:
+    """The link the SRDF speaks for at ``frame``: its own if the SRDF names it, else that of the nearest
+    link it is fixed to that the SRDF names (a flange, a tool frame added to the description), stopping
+    at a moving joint."""
+    start = frame
+    while model.frames[frame].name not in named:
+        if model.frames[frame].type == pin.FrameType.JOINT or frame == 0:
+            return model.frames[start].name
+        frame = model.frames[frame].parentFrame
+    return model.frames[frame].name
+
+
 def self_collision_pairs(robot: RobotModel, min_joint_gap: int = 2) -> list[tuple[int, int]]:
     """Robot geom index pairs whose bodies are at least ``min_joint_gap`` joints apart, less the link
-    pairs the arm's SRDF says never collide (:attr:`robots.arms.spec.ArmSpec.disabled_pairs`)."""
+    pairs the arm's SRDF says never collide (:attr:`robots.arms.spec.ArmSpec.disabled_pairs`; a link it
+    does not name speaks through the link it is fixed to, :func:`srdf_link`)."""
     geoms = robot.collision_model.geometryObjects
     disabled = robot.arm.disabled_pairs if robot.arm is not None else frozenset()
-    link = [robot.model.frames[g.parentFrame].name for g in geoms]
+    named = {name for pair in disabled for name in pair}
+    link = [srdf_link(robot.model, g.parentFrame, named) for g in geoms]
     return [
         (i, j)
         for i in range(len(geoms))

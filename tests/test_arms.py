@@ -202,3 +202,44 @@ def test_a_description_without_effort_limits_or_inertias_is_refused():
     assert "\n" not in str(error.value)
     with pytest.raises(DescriptionError, match="link 'c' has no inertia"):
         check_drivable(urdf, ("j2",), "r")
+
+
+def _loop_and_hold(duration: float, posture_cost: float) -> dict[str, np.ndarray]:
+    """The Panda's tool taken 5 cm out and back (0.3–1.3 s), then held still until ``duration``."""
+    from sim.scenario import Scenario
+    from wbc.runtime.session import run_sim
+
+    waypoints = [
+        {"t": 0.0, "pos_mm": [0, 0, 0], "buttons": 0},
+        {"t": 0.1, "pos_mm": [0, 0, 0], "buttons": 1},
+        {"t": 0.3, "pos_mm": [0, 0, 0], "buttons": 1},
+        {"t": 0.8, "pos_mm": [15, 8, -12], "buttons": 1},
+        {"t": 1.3, "pos_mm": [0, 0, 0], "buttons": 1},
+        {"t": duration, "pos_mm": [0, 0, 0], "buttons": 1},
+    ]
+    scenario = Scenario.from_dict(
+        {
+            "duration": duration,
+            "robot": {"model": "panda"},
+            "master": {"waypoints": waypoints},
+            "controller": {"ik": {"posture_cost": posture_cost}},
+        }
+    )
+    return run_sim(scenario, fast=True, progress=False).signals
+
+
+def test_a_seven_dof_arm_holds_its_elbow_with_the_posture():
+    """The Panda's one redundant joint: with the null-space posture the arm comes back to the posture it
+    started in once the tool is back, and then stands (the tool still, the elbow too); without it the
+    elbow wanders off through the loop, the tool going exactly where it is told either way."""
+    held = _loop_and_hold(4.0, 1e-3)
+    t, q, tool = held["t"][:, 0], held["q"], held["ee_pos"]
+    start, settled = np.searchsorted(t, 0.1), np.searchsorted(t, 3.0)
+    assert np.abs(q[-1] - q[start]).max() < 2e-3, "the posture brings the elbow back"
+    assert np.abs(q[settled:] - q[-1]).max() < 2e-4, "then nothing moves"
+    assert np.abs(tool[settled:] - tool[-1]).max() < 1e-4
+    free = _loop_and_hold(2.0, 0.0)
+    t, q, tool = free["t"][:, 0], free["q"], free["ee_pos"]
+    back = np.searchsorted(t, 1.5)
+    assert np.abs(q[back] - q[np.searchsorted(t, 0.1)]).max() > 0.05, "without it the elbow wanders"
+    assert np.abs(tool[back] - tool[np.searchsorted(t, 0.1)]).max() < 1e-3  # while the tool is back

@@ -20,8 +20,8 @@ nothing raises into the loop.
 Contact is what the arm measures, every cycle, engaged or not: the momentum observer's residual as a
 wrench at the tool, less the payload it estimates while nothing touches (:mod:`wbc.control.
 reflection`), or the wrist sensor's reading where the arm has one; the detector says when the tool
-touches and the touched plane follows (:mod:`wbc.control.touch`); a gripper letting go forgets both the
-weight it held and the plane it touched through what it held. The guard presses that plane with
+touches and the touched plane follows (:mod:`wbc.control.touch`); while a gripper opens, the controller
+forgets the weight it held and the plane it touched through it, and weighs the tool afresh once open. The guard presses that plane with
 the operator's force (:mod:`wbc.control.contact_guard`), the master renders it (the plane goes out
 in the cycle's :attr:`CycleOutput.surface_normal` and :attr:`CycleOutput.surface_offset`, in the
 stylus's coordinates), and the estimated payload joins the torque layer's model.
@@ -416,7 +416,7 @@ class TeleopController:
         buttons = sample.buttons if sample is not None else None
         if self.gripper is not None:
             out.gripper[0] = self.gripper.update(buttons if self.settings.gripper.button else None)
-            if self.gripper.released:  # let go of: its weight and what the tool touched through it
+            if self.gripper.opening:  # letting go: its weight and what the tool touched through it
                 self.estimator.payload.reset()
                 self.contact_guard.reset()
                 self.detector.reset()

@@ -5,9 +5,9 @@ On an arm with a gripper the second button (``BUTTON_AUX``) is the gripper's, in
 without holding the button through a carry; ``hold`` — closed while the button is held. The command
 then moves toward its goal at no more than the fingers' speed, c ← c + clip(goal − c, ±v Δt / s), with
 s the fingers' stroke (open − closed): the servo never lags a jump it cannot follow, and the logged
-command is what the fingers were asked for. :attr:`GripperCommand.released` marks the cycle the goal turns
-from closed to open: whatever the fingers held is let go of (the controller then forgets its weight
-and the surface it touched through it). Force feedback's own switch is then the master's ``f`` key
+command is what the fingers were asked for. :attr:`GripperCommand.opening` says the fingers are being
+opened: whatever they held is being let go of, so the controller forgets its weight and the surface it
+touched through it until they are open, and weighs the tool afresh from there. Force feedback's own switch is then the master's ``f`` key
 (:mod:`wbc.runtime.operator_keys`), which stays where it is on every arm. A cycle without a sample (a
 silent master) keeps the goal: a grasp is never dropped because packets are late.
 """
@@ -34,18 +34,20 @@ class GripperCommand:
         self.step_size = gripper.speed_mps * dt / (gripper.open_m - gripper.closed_m)
         self.goal = 0.0
         self.command = 0.0
-        #: The goal turned from closed to open this cycle.
-        self.released = False
         self._held = False
 
     def reset(self) -> None:
         """Open, the button released."""
         self.goal = self.command = 0.0
-        self.released = self._held = False
+        self._held = False
+
+    @property
+    def opening(self) -> bool:
+        """The command moves toward open (module docstring)."""
+        return self.goal < self.command
 
     def update(self, buttons: int | None) -> float:
         """The command this cycle, from the newest sample's ``buttons`` (None: no sample this cycle)."""
-        closed = self.goal == 1.0
         if buttons is not None:
             held = bool(buttons & BUTTON_AUX)
             if self.mode == "hold":
@@ -53,7 +55,6 @@ class GripperCommand:
             elif held and not self._held:
                 self.goal = 1.0 - self.goal
             self._held = held
-        self.released = closed and self.goal == 0.0
         change = min(max(self.goal - self.command, -self.step_size), self.step_size)
         self.command += change
         return self.command
