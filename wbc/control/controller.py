@@ -21,10 +21,11 @@ Contact is what the arm measures, every cycle, engaged or not: the momentum obse
 wrench at the tool, less the payload it estimates while nothing touches (:mod:`wbc.control.
 reflection`), or the wrist sensor's reading where the arm has one; the detector says when the tool
 touches and the touched plane follows (:mod:`wbc.control.touch`); while a gripper opens, the controller
-forgets the weight it held and the plane it touched through it, and weighs the tool afresh once open. The guard presses that plane with
-the operator's force (:mod:`wbc.control.contact_guard`), the master renders it (the plane goes out
-in the cycle's :attr:`CycleOutput.surface_normal` and :attr:`CycleOutput.surface_offset`, in the
-stylus's coordinates), and the estimated payload joins the torque layer's model.
+forgets the weight it held and the plane it touched through it, and weighs the tool afresh once open.
+The guard presses that plane with the operator's force (:mod:`wbc.control.contact_guard`), the master
+renders it (the plane goes out in the cycle's :attr:`CycleOutput.surface_normal` and
+:attr:`CycleOutput.surface_offset`, in the stylus's coordinates), and the estimated payload joins the
+torque layer's model.
 """
 
 from __future__ import annotations

@@ -7,9 +7,10 @@ then moves toward its goal at no more than the fingers' speed, c ← c + clip(go
 s the fingers' stroke (open − closed): the servo never lags a jump it cannot follow, and the logged
 command is what the fingers were asked for. :attr:`GripperCommand.opening` says the fingers are being
 opened: whatever they held is being let go of, so the controller forgets its weight and the surface it
-touched through it until they are open, and weighs the tool afresh from there. Force feedback's own switch is then the master's ``f`` key
-(:mod:`wbc.runtime.operator_keys`), which stays where it is on every arm. A cycle without a sample (a
-silent master) keeps the goal: a grasp is never dropped because packets are late.
+touched through it until they are open, and weighs the tool afresh from there. Force feedback's own
+switch is then the master's ``f`` key (:mod:`wbc.runtime.operator_keys`), which stays where it is on
+every arm. A cycle without a sample (a silent master) keeps the goal: a grasp is never dropped because
+packets are late.
 """
 
 from __future__ import annotations
