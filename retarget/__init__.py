@@ -6,7 +6,9 @@ Motion: :class:`PoseRetargeter` (stylus pose → end-effector target) and :class
 torques) and :class:`PassivityController` (time-domain passivity on that force port).
 
 Stylus buttons: BUTTON_CLUTCH (bit 0) held = engaged; BUTTON_AUX (bit 1) toggles force feedback
-(:meth:`ForceRenderer.update` ``buttons``), ramped rather than stepped.
+(:meth:`ForceRenderer.update` ``buttons``), ramped rather than stepped — or, on an arm with a gripper,
+commands the gripper (:class:`retarget.gripper.GripperCommand`; force feedback is then the master's
+``f`` key).
 """
 
 from retarget.alignment import (

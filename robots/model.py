@@ -75,10 +75,13 @@ def load_a2085(gripper: bool = False) -> RobotModel:
 def load_described(name: str) -> RobotModel:
     """An arm from its URDF + SRDF and ``robots/data/<name>.json`` (:mod:`robots.arms.description`); the
     position, velocity and effort limits are the URDF's, acceleration and jerk the data file's."""
-    from robots.arms.description import load_spec, reduced_model, urdf_file
+    from robots.arms.description import DescriptionError, load_spec, reduced_model, urdf_file
 
-    spec, extra = load_spec(name)
-    model, collision = reduced_model(spec)
+    try:
+        spec, extra = load_spec(name)
+        model, collision = reduced_model(spec)
+    except DescriptionError as error:
+        raise ConfigurationError(str(error)) from None
     n = model.nq
     limits = JointLimits(
         position_lower=model.lowerPositionLimit.copy(),
@@ -107,9 +110,12 @@ def arm_facts(name: str) -> ArmSpec:
         return a2085.spec(gripper=name == "a2085_gripper")
     if name not in robot_names():
         raise ConfigurationError(f"unknown robot {name!r}; available: {', '.join(robot_names())}")
-    from robots.arms.description import load_spec
+    from robots.arms.description import DescriptionError, load_spec
 
-    return load_spec(name)[0]
+    try:
+        return load_spec(name)[0]
+    except DescriptionError as error:
+        raise ConfigurationError(str(error)) from None
 
 
 def robot_names() -> tuple[str, ...]:

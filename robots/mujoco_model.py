@@ -27,8 +27,10 @@ MIN_BODY_INERTIA = 1e-12  # kg·m²
 ARM_CONTYPE, ARM_CONAFFINITY = 2, 1
 #: Links turned by the first joint alone (module docstring): they meet obstacles, not the table.
 BASE_CONTYPE = 4
-ENV_CONTYPE, ENV_CONAFFINITY = 1, 2 | BASE_CONTYPE
-TABLE_CONAFFINITY = 2
+#: A gripper arm's tool sphere: it meets the table and obstacles, not the objects (sim.world).
+TOOL_CONTYPE = 16
+ENV_CONTYPE, ENV_CONAFFINITY = 1, 2 | BASE_CONTYPE | TOOL_CONTYPE
+TABLE_CONAFFINITY = 2 | TOOL_CONTYPE
 EE_SITE = "ee"
 TOOL_SITE = "tool"
 FORCE_SENSOR = "tool_force"

@@ -36,7 +36,8 @@ telling the controller, and ``model_offset`` (m) displaces the controller's copy
 The ``robot`` block says what the twin is (:class:`sim.kit.KitSpec`); by default the real kit:
 ``wrist_sensor`` false (the A-2085-06 has none: the controller estimates the wrench from the joint
 efforts), ``effort_noise_nm`` the efforts' noise (N·m, one number or one per joint; left out, each
-module's own), ``actuation_delay_ms`` how late a command acts (2 ms), and a payload on the tool:
+module's own), ``actuation_delay_ms`` how late a command acts (left out, the arm's own: 2 ms on the
+A-2085-06), and a payload on the tool:
 ``payload_kg`` (0) centred at ``payload_com_m`` (tool frame, m), which the controller is told of unless
 ``payload_known`` is false.
 
@@ -118,8 +119,6 @@ class RobotSpec:
         arm = arm_facts(self.model)
         if self.q0 is None:
             object.__setattr__(self, "q0", arm.home)
-        if self.actuation_delay_ms is None:
-            object.__setattr__(self, "actuation_delay_ms", 1e3 * arm.actuation_delay_s)
 
     @property
     def payload(self) -> Payload | None:
@@ -136,7 +135,7 @@ class RobotSpec:
         return KitSpec(
             wrist_sensor=self.wrist_sensor,
             effort_noise=self.effort_noise_nm,
-            actuation_delay_s=1e-3 * self.actuation_delay_ms,
+            actuation_delay_s=None if self.actuation_delay_ms is None else 1e-3 * self.actuation_delay_ms,
             payload=self.payload,
             seed=seed,
         )
@@ -152,7 +151,7 @@ class RobotSpec:
                 if noise is None
                 else {"effort_noise_nm": list(noise) if isinstance(noise, tuple) else noise}
             ),
-            "actuation_delay_ms": self.actuation_delay_ms,
+            **({} if self.actuation_delay_ms is None else {"actuation_delay_ms": self.actuation_delay_ms}),
             "payload_kg": self.payload_kg,
             "payload_com_m": list(self.payload_com_m),
             "payload_known": self.payload_known,

@@ -64,6 +64,7 @@ from robots.mujoco_model import (
     FORCE_SENSOR,
     GRIPPER_ACTUATOR,
     TABLE_CONAFFINITY,
+    TOOL_CONTYPE,
     TOOL_SITE,
     TORQUE_SENSOR,
     arm_spec,
@@ -90,7 +91,7 @@ SHORTEST_LEVER_M = 0.325
 #: Collision bits of objects (they meet the table, obstacles, the arm and each other) and of a gripper
 #: arm's tool sphere (it meets the table and obstacles, not objects).
 OBJECT_CONTYPE, OBJECT_CONAFFINITY = 1 | 8, 1 | 2 | BASE_CONTYPE
-TOOL_CONTYPE, TOOL_CONAFFINITY = 16, 0
+TOOL_CONAFFINITY = 0
 OBJECT_RGBA = (0.9, 0.75, 0.1, 1.0)
 #: Friction's stiffness over the normal's in a scene with objects (MuJoCo's ``impratio``; module docstring).
 GRASP_IMPRATIO = 10.0
@@ -159,7 +160,7 @@ def _mujoco_size(obstacle: Obstacle) -> list[float]:
 
 def _env_geom(body: mujoco.MjsBody, name: str, rgba: tuple[float, ...]) -> mujoco.MjsGeom:
     geom = body.add_geom(name=name)
-    geom.contype, geom.conaffinity = ENV_CONTYPE, ENV_CONAFFINITY | TOOL_CONTYPE
+    geom.contype, geom.conaffinity = ENV_CONTYPE, ENV_CONAFFINITY
     geom.priority = 1
     geom.solref = CONTACT_SOLREF
     geom.solimp = CONTACT_SOLIMP
@@ -205,7 +206,7 @@ def scene_spec(
     top.type = mujoco.mjtGeom.mjGEOM_BOX
     top.size = [table.size_x / 2, table.size_y / 2, table.height / 2]
     top.pos = [table.center_x, table.center_y, -table.height / 2]
-    top.conaffinity = TABLE_CONAFFINITY | TOOL_CONTYPE
+    top.conaffinity = TABLE_CONAFFINITY
     names = set()
     for obstacle in obstacles:
         if obstacle.name in names:

@@ -243,3 +243,20 @@ def test_a_seven_dof_arm_holds_its_elbow_with_the_posture():
     back = np.searchsorted(t, 1.5)
     assert np.abs(q[back] - q[np.searchsorted(t, 0.1)]).max() > 0.05, "without it the elbow wanders"
     assert np.abs(tool[back] - tool[np.searchsorted(t, 0.1)]).max() < 1e-3  # while the tool is back
+
+
+def test_per_joint_settings_are_checked_against_the_scenarios_arm():
+    from robots.errors import ConfigurationError
+    from sim.scenario import Scenario
+    from wbc.runtime.session import controller_settings
+
+    with pytest.raises(
+        ConfigurationError, match=r"^controller\.torque\.kp has 2 values, the arm has 6 joints$"
+    ):
+        controller_settings(Scenario.from_dict({"controller": {"torque": {"kp": [1, 2]}}}))
+    seven = {"robot": {"model": "panda"}, "controller": {"torque": {"kd": [1.0] * 6}}}
+    with pytest.raises(
+        ConfigurationError, match=r"^controller\.torque\.kd has 6 values, the arm has 7 joints$"
+    ):
+        controller_settings(Scenario.from_dict(seven))
+    assert len(controller_settings(Scenario.from_dict({"robot": {"model": "panda"}})).torque.kp) == 7

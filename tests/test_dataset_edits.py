@@ -238,7 +238,7 @@ def test_a_disk_full_export_is_one_line_status_1(root, tmp_path, capsys, monkeyp
     """Through the command line (``teleop export``): one line, status 1 (a failure at run time)."""
     log = tmp_path / "log.mcap"
     write_log(log, recording(), {})
-    monkeypatch.setattr("sim.render.CameraRig", lambda obstacles, width, height: StandInCameras())
+    monkeypatch.setattr("sim.render.CameraRig", lambda obstacles, width, height, **arm: StandInCameras())
     monkeypatch.setattr(dataset.VideoWriter, "add", _disk_full)
     before = snapshot(root)
     assert main(["export", str(log), "--dataset", str(root), "--task", "t"]) == 1
@@ -254,7 +254,7 @@ def test_a_failed_append_of_a_run_names_the_log_it_is_kept_in(root, tmp_path, mo
 
     log = tmp_path / "log.mcap"
     write_log(log, recording(), {})
-    monkeypatch.setattr("sim.render.CameraRig", lambda obstacles, width, height: StandInCameras())
+    monkeypatch.setattr("sim.render.CameraRig", lambda obstacles, width, height, **arm: StandInCameras())
     monkeypatch.setattr(dataset.VideoWriter, "add", _disk_full)
     with pytest.raises(TeleopError, match=rf"; the run is kept in {log} \(teleop export {log} --dataset"):
         append_to_dataset(DatasetRequest(root, "t"), recording(), (), log)

@@ -13,14 +13,15 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("robots", "tasks", "retarget", "sim", "wbc")
-ROBOTS = {"robots", "robots.numerics", "robots.devices"}
+ROBOTS = {"robots", "robots.numerics", "robots.devices", "robots.arms"}
 EVERYTHING = (
     ROBOTS | {"tasks", "retarget", "sim"} | {f"wbc.{p.name}" for p in (ROOT / "wbc").iterdir() if p.is_dir()}
 )
 #: Room → the rooms it may import (besides itself).
 ALLOWED = {
-    "robots": {"robots.numerics"},
+    "robots": {"robots.numerics", "robots.arms"},
     "robots.numerics": set(),
+    "robots.arms": {"robots.numerics"},
     "robots.devices": {"robots", "robots.numerics"},
     "tasks": ROBOTS,
     "retarget": ROBOTS,

@@ -162,7 +162,7 @@ def test_bad_configuration_is_a_clear_value_error(robot, q, message):
 
 
 def test_unknown_names_are_clear_value_errors(robot):
-    with pytest.raises(ValueError, match="unknown robot 'ur5'"):
-        load_robot("ur5")
+    with pytest.raises(ValueError, match="unknown robot 'kuka'; available: a2085, a2085_gripper, panda, ur5"):
+        load_robot("kuka")
     with pytest.raises(ValueError, match="no frame 'gripper'"):
         robot.frame_id("gripper")

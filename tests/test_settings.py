@@ -26,7 +26,7 @@ def _changed(value):
     if isinstance(value, float):
         return value / 2
     if isinstance(value, str):
-        return {"full": "position"}.get(value, value)
+        return {"full": "position", "toggle": "hold"}.get(value, value)
     if isinstance(value, tuple):  # the rotation: a quarter turn about z
         return [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
     raise AssertionError(f"no changed value for {value!r}")
@@ -165,7 +165,6 @@ def test_the_packaged_scenario_states_the_trees_defaults():
         ({"force": {"scale": -0.1}}, r"^controller\.force\.scale must be > 0"),
         ({"ik": {"pose_gain": 1.5}}, r"^controller\.ik\.pose_gain must be in \(0, 1\]"),
         ({"ik": {"self_collision": 1}}, r"^controller\.ik\.self_collision must be true or false"),
-        ({"torque": {"kp": [1, 2]}}, r"^controller\.torque\.kp has 2 values, the arm has 6 joints$"),
         ({"torque": {"kd": [-1] * 6}}, r"^controller\.torque\.kd must be finite and ≥ 0"),
         (
             {"retarget": {"rotation": [[2, 0, 0], [0, 1, 0], [0, 0, 1]]}},

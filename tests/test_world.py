@@ -14,7 +14,7 @@ import pytest  # noqa: E402
 
 from robots.interfaces import ArmCommand, Backend  # noqa: E402
 from robots.model import load_robot  # noqa: E402
-from robots.mujoco_model import ENV_CONAFFINITY, ENV_CONTYPE  # noqa: E402
+from robots.mujoco_model import BASE_CONTYPE, ENV_CONAFFINITY, ENV_CONTYPE, TABLE_CONAFFINITY  # noqa: E402
 from robots.obstacles import Obstacle  # noqa: E402
 from sim.kit import KitSpec  # noqa: E402
 from sim.world import MujocoWorld, max_static_wrench  # noqa: E402
@@ -69,8 +69,11 @@ def test_scene_table_floor_and_obstacles():
     np.testing.assert_allclose(m.geom_size[box], [0.01, 0.2, 0.15])
     np.testing.assert_allclose(d.geom_xmat[box].reshape(3, 3), rot, atol=1e-12)
     assert m.geom_rgba[pillar][3] < 1.0 and m.geom_rgba[box][3] == 1.0
-    for g in (pillar, box, table.id, floor.id):
+    for g in (pillar, box, floor.id):
         assert (m.geom_contype[g], m.geom_conaffinity[g]) == (ENV_CONTYPE, ENV_CONAFFINITY)
+    # the links turned by the first joint alone stand on the table: they meet obstacles, not the table
+    assert (m.geom_contype[table.id], m.geom_conaffinity[table.id]) == (ENV_CONTYPE, TABLE_CONAFFINITY)
+    assert not TABLE_CONAFFINITY & BASE_CONTYPE and ENV_CONAFFINITY & BASE_CONTYPE
     with pytest.raises(ValueError, match="pillar"):
         MujocoWorld([keep_out, keep_out])
 
@@ -105,7 +108,7 @@ def test_the_default_twin_is_the_real_kit_without_a_wrist_sensor(robot):
     state = hold(world, TorqueController(robot), HOME, 50, lambda k: world.data.xfrc_applied.__setitem__(
         tool_body, [0.0, 0.0, -20.0, 0.0, 0.0, 0.0]))  # fmt: skip
     assert np.all(np.isnan(state.wrench))
-    assert world.kit.delay_cycles(world.dt) == 2
+    assert world.kit.delay_cycles(world.dt, world.robot.arm.actuation_delay_s) == 2
 
 
 @pytest.mark.parametrize("delay_ms", [0.0, 1.0, 5.0])

@@ -42,15 +42,15 @@ import pinocchio as pin
 from robots.arms.hulls import box_urdf, enclosing_box, stl_vertices
 from robots.arms.spec import ArmSpec, GripperSpec
 from robots.arms.springs import SpringSpec, torque_sensor
-from robots.errors import ConfigurationError
 
 #: The tool link appended to every described arm.
 TOOL_LINK = "tool_tip"
 PACKAGE_PREFIX = "package://"
 
 
-class DescriptionError(ConfigurationError):
-    """An arm description that the controller cannot drive, or a data file that breaks its format."""
+class DescriptionError(ValueError):
+    """An arm description that the controller cannot drive, or a data file that breaks its format (one
+    line; :func:`robots.model.load_robot` passes it on as a ConfigurationError)."""
 
 
 def data_file(name: str) -> Path:

@@ -40,6 +40,7 @@ import pinocchio as pin
 
 from retarget import FrameAlignment, OrientationMode, Pose, PoseRetargeter
 from retarget.conditioning import ConditionedTarget, TargetConditioner
+from retarget.gripper import GripperCommand
 from retarget.haptics import ForceRenderer
 from robots.configuration import Configuration
 from robots.interfaces import BUTTON_CLUTCH, ArmCommand, ArmState, MasterSample
@@ -57,7 +58,6 @@ from tasks import (
 )
 from wbc.control.approach import ApproachLaw
 from wbc.control.contact_guard import ContactGuard
-from wbc.control.gripper import GripperCommand
 from wbc.control.reference import BRAKE_JERK_TIME, JointReference
 from wbc.control.reflection import ContactEstimator
 from wbc.control.settings import ControllerSettings

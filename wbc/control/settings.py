@@ -33,6 +33,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from retarget import DEFAULT_POSITION_SCALE, OPERATOR_BEHIND_ROBOT
+from retarget.gripper import GRIPPER_MODES
 from retarget.haptics import BANDWIDTH, DEFAULT_FORCE_SCALE, MAX_FORCE_SCALE, RATE_LIMIT, TANGENTIAL_SCALE
 from robots.errors import ConfigurationError
 from robots.numerics.rotations import ROTATION_TOLERANCE, rotation_defect
@@ -44,7 +45,6 @@ from wbc.control.contact_guard import (
     PRELOAD,
     TOUCH_SPEED,
 )
-from wbc.control.gripper import GRIPPER_MODES
 from wbc.control.observer import OBSERVER_GAIN
 from wbc.control.torque import TorqueSettings
 from wbc.control.touch import TOUCH_OFF, TOUCH_ON
@@ -279,7 +279,7 @@ class WatchdogSettings:
 
 @dataclass(frozen=True)
 class GripperSettings:
-    """The gripper, on an arm that has one (:mod:`wbc.control.gripper`): ``button`` — the stylus's second
+    """The gripper, on an arm that has one (:mod:`retarget.gripper`): ``button`` — the stylus's second
     button commands it (true; force feedback is then switched by the master's ``f`` key) or keeps
     toggling force feedback (false); ``mode`` — "toggle" (a press flips open/closed) or "hold" (closed
     while held)."""

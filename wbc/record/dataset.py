@@ -135,10 +135,10 @@ class DatasetError(ConfigurationError):
 
 
 class Cameras(Protocol):
-    """What renders the dataset's pictures: ``names`` of the cameras, the picture size, ``place(q,
-    objects, gripper)`` puts the arm at joint positions q (the objects at their recorded poses and the
-    fingers at their opening, when given), ``render(name)`` returns that camera's height × width × 3
-    uint8 picture of it (valid until the next render)."""
+    """What renders the dataset's pictures: ``names`` of the cameras, the picture size, ``place(q)``
+    puts the arm at joint positions q (and, only where the recording has them, ``objects=`` at their
+    recorded poses and ``gripper=`` its fingers at their opening), ``render(name)`` returns that
+    camera's height × width × 3 uint8 picture of it (valid until the next render)."""
 
     names: tuple[str, ...]
     width: int
@@ -629,13 +629,12 @@ def _stage_append(
             poses = (signals["objects_pos"], signals["objects_rot"]) if "objects_pos" in signals else None
             opening = signals.get("gripper_pos")
             for row in rows:
-                cameras.place(
-                    q[row],
-                    (poses[0][row].reshape(-1, 3), poses[1][row].reshape(-1, 9))
-                    if poses is not None
-                    else None,
-                    float(opening[row, 0]) if opening is not None else None,
-                )
+                extra = {}  # an arm without objects or a gripper is placed by its joints alone
+                if poses is not None:
+                    extra["objects"] = (poses[0][row].reshape(-1, 3), poses[1][row].reshape(-1, 9))
+                if opening is not None:
+                    extra["gripper"] = float(opening[row, 0])
+                cameras.place(q[row], **extra)
                 for camera in names:
                     image = cameras.render(camera)
                     videos[camera].add(image)

@@ -188,9 +188,13 @@ def twin_controller(
 def controller_settings(scenario: Scenario) -> ControllerSettings:
     """The defaults, with the arm's own settings (its data file's ``controller`` block: the torque gains
     that suit it), then the scenario's ``retarget`` shorthands and its ``controller`` block applied;
-    ConfigurationError naming the field (a quantity set in both of the scenario's is an error)."""
-    arm = ControllerSettings().with_overrides(arm_facts(scenario.robot.model).controller)
-    return arm.with_overrides(scenario.controller, retarget=scenario.retarget.given())
+    ConfigurationError naming the field (a quantity set in both of the scenario's is an error, and so
+    is a per-joint setting that is not one per joint of the arm)."""
+    arm = arm_facts(scenario.robot.model)
+    defaults = ControllerSettings().with_overrides(arm.controller)
+    settings = defaults.with_overrides(scenario.controller, retarget=scenario.retarget.given())
+    settings.torque.check(arm.dof)
+    return settings
 
 
 @dataclass
@@ -514,7 +518,7 @@ def append_to_dataset(
     from wbc.record.dataset_edit import DatasetWriteError
 
     request = for_arm(request, robot)
-    cameras = CameraRig(obstacles, request.width, request.height, robot, objects)
+    cameras = CameraRig(obstacles, request.width, request.height, robot=robot, objects=objects)
     try:
         return request.append(signals, cameras)
     except DatasetWriteError as error:
