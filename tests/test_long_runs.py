@@ -35,7 +35,8 @@ def test_memory_stays_flat_over_a_paced_slave_and_master():
         assert row["growth_kb"] <= 200, row
     assert result["slave_cycles"] > 5000  # it ran, paced (a loaded machine slows it, never speeds it)
     assert result["packets_received"] > 0.9 * result["slave_cycles"] - 4000  # the master streamed
-    assert result["log_mb"] > 1.0 and result["master_log_mb"] > 1.0  # both streamed their logs
+    # Both streamed their logs (compressed: the master's rows, its idle stylus, take ≈ 70 B each).
+    assert result["log_mb"] > 1.0 and result["master_log_mb"] > 0.2
     assert result["master_cycles"] > 5000
 
 
@@ -87,6 +88,7 @@ def test_sigint_ends_a_paced_sim_and_writes_its_outputs(tmp_path):
     assert f"{metrics['duration_s']:.1f} s" in stdout
 
 
+@pytest.mark.slow
 def test_sigint_on_the_fast_sim_writes_its_outputs(tmp_path):
     """The unpaced loop too: SIGINT to the process alone after it has recorded a while."""
     scenario = tmp_path / "long.json"
@@ -101,7 +103,7 @@ def test_sigint_on_the_fast_sim_writes_its_outputs(tmp_path):
     )
     try:
         recording = out / "recording.f64"
-        assert _wait_for(lambda: recording.exists() and recording.stat().st_size > 2_000_000, 120.0)
+        assert _wait_for(lambda: recording.exists() and recording.stat().st_size > 4_000_000, 120.0)
         sim.send_signal(signal.SIGINT)
         _, stderr = sim.communicate(timeout=300)
     finally:
