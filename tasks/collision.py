@@ -185,7 +185,9 @@ class CollisionAvoidance:
 
         model = robot.model
         self.geometry_model = robot.collision_model.copy()
-        robot_geoms = list(self.geometry_model.geometryObjects)
+        # The robot geoms' joints and frames, copied: adding an obstacle may reallocate the vector that
+        # geometryObjects' elements refer into.
+        robot_geoms = [(g.parentJoint, g.parentFrame) for g in self.geometry_model.geometryObjects]
         tool_frame = model.getFrameId(robot.tool_frame) if model.existFrame(robot.tool_frame) else -1
         pairs = self_collision_pairs(robot, min_joint_gap) if self_collision else []
         for obstacle in obstacles:
@@ -193,10 +195,10 @@ class CollisionAvoidance:
             index = self.geometry_model.addGeometryObject(
                 pin.GeometryObject(f"obstacle:{obstacle.name}", 0, 0, placement, obstacle_shape(obstacle))
             )
-            for g, geom in enumerate(robot_geoms):
-                if geom.parentJoint == 0 or (obstacle.contact and geom.parentFrame == tool_frame):
+            for g, (joint, frame) in enumerate(robot_geoms):
+                if joint == 0 or (obstacle.contact and frame == tool_frame):
                     continue  # a fixed base geom cannot move away; the tool tip may touch a contact obstacle
-                if obstacle.mount and list(model.supports[geom.parentJoint]) == [0, 1]:
+                if obstacle.mount and list(model.supports[joint]) == [0, 1]:
                     continue  # turned by the first joint alone, it stands on its mount (Obstacle.mount)
                 pairs.append((g, index))
         if not pairs:
