@@ -56,11 +56,11 @@ import numpy as np
 
 from robots.errors import DeviceUnavailableError
 
-#: The signals a live frame carries (name → values; 0: one per joint, or per object), bound by the
-#: runtime; see :class:`LiveStream`. The objects' poses are bound only where there are objects.
+#: The signals a live frame carries (name → values; :data:`PER_JOINT` ones have one per joint of the
+#: arm, six on the A-2085-06), bound by the runtime; see :class:`LiveStream`.
 LIVE_SIGNALS = {
-    "q": 0,  # measured joint positions (rad)
-    "q_ref": 0,  # the smoothed joint reference (rad)
+    "q": 6,  # measured joint positions (rad)
+    "q_ref": 6,  # the smoothed joint reference (rad)
     "target_pos": 3,  # tool target (m, base frame)
     "target_rot": 9,  # tool target orientation (row-major 3×3)
     "ee_pos": 3,  # measured tool point (m)
@@ -71,10 +71,11 @@ LIVE_SIGNALS = {
     "hold": 1,
     "cycle_us": 1,  # the controller's compute time this cycle (µs)
     "loop_us": 1,  # the loop iteration's whole work, the previous cycle (µs; NaN unpaced)
-    "objects_pos": 0,  # the objects' positions (m, base frame, k × 3)
-    "objects_rot": 0,  # their rotations (row-major 3×3 each, k × 9)
 }
-OPTIONAL_SIGNALS = ("objects_pos", "objects_rot")
+PER_JOINT = ("q", "q_ref")
+#: Bound only where the scene has objects: per object, its position (m, base frame) and rotation
+#: (row-major 3×3).
+OBJECT_SIGNALS = {"objects_pos": 3, "objects_rot": 9}
 #: Default stream rate (Hz): smooth to the eye, 20 loop cycles per frame at 1 kHz.
 DEFAULT_RATE_HZ = 50.0
 #: How long the live process may take to start (imports, servers, the URDF) before it counts as failed (s).
@@ -204,14 +205,17 @@ class LiveStream:
         layout: dict[str, tuple[int, int]] = {}
         sources: list[np.ndarray] = []
         column = 1  # column 0 is t
-        for name, width in LIVE_SIGNALS.items():
-            if name in scalars or (name in OPTIONAL_SIGNALS and name not in signals):
+        joints = signals["q"].size if "q" in signals else LIVE_SIGNALS["q"]
+        objects = len(scene.objects)
+        widths = {name: joints if name in PER_JOINT else width for name, width in LIVE_SIGNALS.items()}
+        if objects:
+            widths.update({name: objects * width for name, width in OBJECT_SIGNALS.items()})
+        for name, width in widths.items():
+            if name in scalars:
                 continue
             if name not in signals:
                 raise ValueError(f"live view: signal {name!r} is not bound")
             flat = signals[name].reshape(-1)
-            if width == 0:
-                width = flat.size
             if flat.size != width:
                 raise ValueError(f"live view: signal {name!r} has {flat.size} values, expected {width}")
             layout[name] = (column, width)
