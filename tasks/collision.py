@@ -122,12 +122,14 @@ def _joint_reach(model: pin.Model, geoms) -> np.ndarray:
 def srdf_link(model: pin.Model, frame: int, named: set[str]) -> str:
     """The link the SRDF speaks for at ``frame``: its own if the SRDF names it, else that of the nearest
     link it is fixed to that the SRDF names (a flange, a tool frame added to the description), stopping
-    at a moving joint."""
+    at a moving joint, the root, or a frame that is its own parent (a joint Pinocchio's reduced model
+    locked, such as a gripper's finger, is left so)."""
     start = frame
     while model.frames[frame].name not in named:
-        if model.frames[frame].type == pin.FrameType.JOINT or frame == 0:
+        parent = model.frames[frame].parentFrame
+        if model.frames[frame].type == pin.FrameType.JOINT or frame == 0 or parent == frame:
             return model.frames[start].name
-        frame = model.frames[frame].parentFrame
+        frame = parent
     return model.frames[frame].name
 
 

@@ -18,6 +18,7 @@ from robots.mujoco_model import EE_SITE, GRIPPER_ACTUATOR, TOOL_SITE, arm_model
 from sim.kit import KitSpec
 from sim.world import MujocoWorld
 from tasks import ConfigurationLimit, FrameTask, PostureTask, VelocityLimit
+from tasks.collision import self_collision_pairs, srdf_link
 from wbc.control.settings import ControllerSettings
 from wbc.control.torque import TorqueController
 from wbc.ik.differential import IKStatus
@@ -70,6 +71,25 @@ def test_an_arm_is_its_description(arm):
         servo = model.actuator(GRIPPER_ACTUATOR)
         np.testing.assert_array_equal(servo.forcerange, [-spec.gripper.force_n, spec.gripper.force_n])
 
+
+
+def test_the_self_collision_pairs_leave_out_what_the_srdf_disables(arm):
+    """Every geom, fingers included (their locked joints are their own parents in the reduced model),
+    speaks through a link; no pair of links the SRDF disables is kept, and every other pair of geoms
+    two joints apart is."""
+    robot, _ = arm
+    disabled = robot.arm.disabled_pairs
+    named = {name for pair in disabled for name in pair}
+    geoms = robot.collision_model.geometryObjects
+    link = [srdf_link(robot.model, g.parentFrame, named) for g in geoms]
+    assert all(robot.model.existFrame(name) for name in link)
+    pairs = set(self_collision_pairs(robot))
+    supports = [set(robot.model.supports[g.parentJoint]) for g in geoms]
+    for i in range(len(geoms)):
+        for j in range(i + 1, len(geoms)):
+            apart = len(supports[i] ^ supports[j]) >= 2
+            expected = apart and frozenset((link[i], link[j])) not in disabled
+            assert ((i, j) in pairs) == expected, (geoms[i].name, geoms[j].name)
 
 def test_the_twin_agrees_with_the_model(arm):
     """Poses, Jacobians, mass matrices and gravity at random configurations: one description, two loaders."""
