@@ -72,7 +72,6 @@ def test_an_arm_is_its_description(arm):
         np.testing.assert_array_equal(servo.forcerange, [-spec.gripper.force_n, spec.gripper.force_n])
 
 
-
 def test_the_self_collision_pairs_leave_out_what_the_srdf_disables(arm):
     """Every geom, fingers included (their locked joints are their own parents in the reduced model),
     speaks through a link; no pair of links the SRDF disables is kept, and every other pair of geoms
@@ -90,6 +89,7 @@ def test_the_self_collision_pairs_leave_out_what_the_srdf_disables(arm):
             apart = len(supports[i] ^ supports[j]) >= 2
             expected = apart and frozenset((link[i], link[j])) not in disabled
             assert ((i, j) in pairs) == expected, (geoms[i].name, geoms[j].name)
+
 
 def test_the_twin_agrees_with_the_model(arm):
     """Poses, Jacobians, mass matrices and gravity at random configurations: one description, two loaders."""

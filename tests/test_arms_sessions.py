@@ -1,7 +1,8 @@
-"""Sessions on the other arms, paced as on the hardware (the slow set) and checked from what they log:
-the 0.3 m/s circle on the Panda and the UR5, a press placed relative to the tool on the Panda, and the
-pick-and-place on the A-2085-06 with its gripper and on the Panda, with a cube and one three times as
-heavy. Their numbers are in docs/arms.md."""
+"""Sessions on the other arms, checked from what they log (the slow set: multi-second runs, unpaced on
+simulated time so that a loaded machine does not decide them): the 0.3 m/s circle on the Panda and the
+UR5, a press placed relative to the tool on the Panda, and the pick-and-place on the A-2085-06 with its
+gripper and on the Panda, with a cube and one three times as heavy. Their numbers, unpaced and paced,
+are in docs/arms.md."""
 
 from __future__ import annotations
 
@@ -36,13 +37,13 @@ def pick(robot: str, mass: float) -> Scenario:
 
 @pytest.mark.parametrize("robot", ["panda", "ur5"])
 def test_the_circle_is_followed_on_every_arm(robot):
-    m = run_sim(circle(robot), progress=False).metrics
+    m = run_sim(circle(robot), fast=True, progress=False).metrics
     assert m["position_rms_mm"] <= 1.5 and m["tracking_delay_ms"] <= 10.0, m
     assert m["joint_limit_violations"] == 0 and m["max_torque_ratio"] <= 1.0, m
 
 
 def test_a_press_placed_relative_to_the_tool_holds_on_the_panda():
-    m = run_sim(load_scenario(SCENARIOS / "press_tool.json", "panda"), progress=False).metrics
+    m = run_sim(load_scenario(SCENARIOS / "press_tool.json", "panda"), fast=True, progress=False).metrics
     assert m["contact_breaks"] == 0 and m["contact_force_cv"] <= 0.05, m
 
 
@@ -59,7 +60,7 @@ def held_cube(signals: dict[str, np.ndarray]) -> tuple[float, float]:
 @pytest.mark.parametrize("robot", ["a2085_gripper", "panda"])
 @pytest.mark.parametrize("mass", [0.1, 0.3])
 def test_the_cube_is_picked_carried_and_put_down(robot, mass):
-    run = run_sim(pick(robot, mass), progress=False)
+    run = run_sim(pick(robot, mass), fast=True, progress=False)
     s = run.signals
     lift, slip = held_cube(s)
     assert lift >= 0.04 and slip <= 0.005, (lift, slip)

@@ -296,7 +296,6 @@ def test_pair_list_follows_the_rules() -> None:
     assert len(self_collision_pairs(ROBOT)) == len(self_pairs)
 
 
-
 def test_every_obstacle_of_many_pairs_with_every_moving_geom() -> None:
     """Adding obstacles grows the geometry model's vector of objects (it may move in memory): the pair
     rules still read each robot geom's own joint, for the twelfth obstacle as for the first."""
@@ -309,6 +308,7 @@ def test_every_obstacle_of_many_pairs_with_every_moving_geom() -> None:
     moving = {g.name for g in ROBOT.collision_model.geometryObjects if g.parentJoint > 0}
     for box in boxes:
         assert {a for a, b in names if b == f"obstacle:{box.name}"} == moving
+
 
 def coal_distance(model: pin.GeometryModel, data: pin.GeometryData, a: int, b: int) -> float:
     request, result = coal.DistanceRequest(), coal.DistanceResult()
