@@ -33,6 +33,13 @@ length along the obstacle's z); optional ``rotation`` (3×3); ``contact`` true m
 touch it, false (the default) that every link keeps out; ``known`` false puts it in the world without
 telling the controller, and ``model_offset`` (m) displaces the controller's copy of it (a model error).
 
+``robot.model`` names the arm (:func:`robots.model.robot_names`; default the A-2085-06; another arm
+starts at its own home). ``objects`` are things to pick up, free bodies in the twin only
+(:class:`sim.objects.SceneObject`): ``{"name", "type": "box"|"sphere"|"cylinder", "size", "pos",
+"mass_kg", "friction", "rotation"}``. An obstacle or object with ``"relative_to": "tool_start"`` has
+its ``pos`` as an offset (m, base axes) from the tool's start point at ``robot.q0``, so that one
+scenario serves every arm.
+
 The ``robot`` block says what the twin is (:class:`sim.kit.KitSpec`); by default the real kit:
 ``wrist_sensor`` false (the A-2085-06 has none: the controller estimates the wrench from the joint
 efforts), ``effort_noise_nm`` the efforts' noise (N·m, one number or one per joint; left out, each
