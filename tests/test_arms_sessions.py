@@ -7,6 +7,7 @@ are in docs/arms.md."""
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +54,8 @@ def held_cube(signals: dict[str, np.ndarray]) -> tuple[float, float]:
     cube, tool, rot = signals["objects_pos"], signals["ee_pos"], signals["ee_rot"].reshape(-1, 3, 3)
     lift = float(cube[:, 2].max() - cube[0, 2])
     held = cube[:, 2] > cube[0, 2] + 0.02
+    if not held.any():
+        return lift, math.inf  # never held up: no slip to speak of
     local = np.einsum("kji,kj->ki", rot[held], cube[held] - tool[held])
     return lift, float(np.linalg.norm(local - local[0], axis=1).max())
 
