@@ -19,13 +19,15 @@ import pyarrow.parquet as pq
 import pytest
 from _scenarios import without_plots
 
+from robots.model import load_robot
 from sim.render import CameraRig
-from sim.scenario import Scenario
+from sim.scenario import Scenario, load_scenario
 from wbc.record.dataset import (
+    DEFAULT_SCHEMA,
     QUANTILE_KEYS,
-    STATE_NAMES,
     DatasetError,
     DatasetRequest,
+    Schema,
     discard_last_episode,
     episode_rows,
     read_episodes,
@@ -79,8 +81,9 @@ def _decode(path) -> tuple[list[float], tuple[int, int], list[np.ndarray]]:
     return [float(f.pts * f.time_base) for f in frames], size, [f.to_ndarray(format="rgb24") for f in frames]
 
 
-def _check_layout(root, fps: int) -> dict:
-    """The v3.0 layout and info.json's documented fields; returns info."""
+def _check_layout(root, fps: int, schema: Schema = DEFAULT_SCHEMA) -> dict:
+    """The v3.0 layout and info.json's documented fields, the vectors named as ``schema`` says; returns
+    info."""
     info = json.loads((root / "meta" / "info.json").read_text())
     assert INFO_KEYS <= set(info)
     assert info["codebase_version"] == "v3.0" and info["fps"] == fps
@@ -88,10 +91,11 @@ def _check_layout(root, fps: int) -> dict:
     assert info["video_path"] == "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
     assert info["splits"] == {"train": f"0:{info['total_episodes']}"}
     features = info["features"]
-    assert features["observation.state"]["names"] == STATE_NAMES and features["observation.state"][
-        "shape"
-    ] == [25]
-    assert features["action"]["shape"] == [6] and len(features["action"]["names"]) == 6
+    state, action = schema.state_names, schema.action_names
+    assert features["observation.state"]["names"] == state
+    assert features["observation.state"]["shape"] == [len(state)]
+    assert features["action"]["names"] == action and features["action"]["shape"] == [len(action)]
+    assert info["robot_type"] == schema.robot_type
     assert features["action.tool_target"]["shape"] == [7]
     for name in ("timestamp", "frame_index", "episode_index", "index", "task_index"):
         assert features[name]["shape"] == [1]
@@ -111,7 +115,7 @@ def _check_layout(root, fps: int) -> dict:
     return info
 
 
-def _check_data(root, info: dict) -> tuple[pa.Table, pa.Table]:
+def _check_data(root, info: dict, schema: Schema = DEFAULT_SCHEMA) -> tuple[pa.Table, pa.Table]:
     """Every data file against the episodes table: types, lengths, indices, timestamps, videos."""
     fps = info["fps"]
     episodes = read_episodes(root)
@@ -119,13 +123,13 @@ def _check_data(root, info: dict) -> tuple[pa.Table, pa.Table]:
     data = pa.concat_tables(
         [pq.read_table(p) for p in sorted((root / "data").glob("chunk-*/file-*.parquet"))]
     )
-    schema = data.schema
-    assert schema.field("observation.state").type == pa.list_(pa.float32(), 25)
-    assert schema.field("action").type == pa.list_(pa.float32(), 6)
-    assert schema.field("action.tool_target").type == pa.list_(pa.float32(), 7)
-    assert schema.field("timestamp").type == pa.float32()
+    types = data.schema
+    assert types.field("observation.state").type == pa.list_(pa.float32(), len(schema.state_names))
+    assert types.field("action").type == pa.list_(pa.float32(), len(schema.action_names))
+    assert types.field("action.tool_target").type == pa.list_(pa.float32(), 7)
+    assert types.field("timestamp").type == pa.float32()
     for name in ("frame_index", "episode_index", "index", "task_index"):
-        assert schema.field(name).type == pa.int64()
+        assert types.field(name).type == pa.int64()
     assert data.num_rows == info["total_frames"] == episodes.column("length").to_numpy().sum()
     np.testing.assert_array_equal(data.column("index").to_numpy(), np.arange(data.num_rows))
     decoded = {}
@@ -315,6 +319,30 @@ def test_lerobot_loads_the_dataset(tmp_path):
     assert tuple(last["observation.images.wrist"].shape) == (3, 240, 320)
     assert tuple(last["observation.state"].shape) == (25,) and last["task"] == "strokes"
     assert int(last["episode_index"]) == 1
+
+
+@pytest.mark.slow
+def test_a_pick_is_recorded_with_the_gripper_by_name(tmp_path):
+    """`teleop sim --dataset` of pick_place.json on the A-2085-06's gripper: the action's names end in
+    the gripper and the state's in its opening, the layout and the data check as for the ball, and each
+    row's gripper entries are the log's command and opening at that row's frame, closed on the cube."""
+    scenario = load_scenario(Path(__file__).resolve().parents[1] / "sim" / "scenarios" / "pick_place.json")
+    root = tmp_path / "picks"
+    request = DatasetRequest(root, "pick the cube", episodes="run")
+    signals = run_sim(scenario, None, fast=True, progress=False, dataset=request).signals
+    robot = load_robot("a2085_gripper")
+    schema = Schema.of(robot.arm)
+    assert schema.action_names[-1] == "gripper" and schema.state_names[-1] == "gripper.pos"
+    info = _check_layout(root, request.fps, schema)
+    data, _ = _check_data(root, info, schema)
+    (rows,) = episode_rows(signals["t"][:, 0], signals["engaged"][:, 0] > 0, request.fps, "run")
+    action = np.stack(data.column("action").to_numpy(zero_copy_only=False))
+    state = np.stack(data.column("observation.state").to_numpy(zero_copy_only=False))
+    np.testing.assert_allclose(action[:, -1], signals["gripper"][rows, 0], atol=1e-6)
+    np.testing.assert_allclose(state[:, -1], signals["gripper_pos"][rows, 0], atol=1e-6)
+    gripper = robot.arm.gripper
+    held = action[:, -1] == 1.0
+    assert held.any() and np.all(state[held, -1] > gripper.closed_m + 0.015), "closed on the 40 mm cube"
 
 
 def _free_port() -> int:
