@@ -23,8 +23,11 @@ demo: $(STAMP)
 
 # The default suite; the slow set (paced real-time runs, multi-process sessions, the browser test,
 # long runs: the `slow` marker, pyproject.toml) is `make test-slow`. CI runs both (.ci/run).
+# The default suite runs a test file per worker over every core (TEST_WORKERS=0: one process); the
+# slow set runs in one process, because its paced runs need a core of their own each.
+TEST_WORKERS ?= auto
 test: $(STAMP)
-	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) -m pytest -m "not slow"
+	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) -m pytest -m "not slow" -n $(TEST_WORKERS) --dist loadfile
 
 test-slow: $(STAMP)
 	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) -m pytest -m slow
