@@ -1,55 +1,55 @@
-"""The simulated teleoperation session assembled by hand from the library's pieces.
+"""The simulated teleoperation session from the library's pieces, in a loop of your own.
 
-A scripted operator holds a simulated Touch; its samples go over real loopback UDP to the
-controller, which drives the MuJoCo twin of the A-2085-06; the contact force comes back over UDP and
-the Touch renders it. This is what `teleop sim` does, minus recording and pacing, so you can see how
-to build your own loop. Run: ``python examples/teleop_sim.py``.
+A scripted operator holds a simulated Touch; its master station sends the samples over real loopback
+UDP to the slave — the controller driving the MuJoCo twin of the A-2085-06, assembled from the
+scenario by ``build_slave`` as ``teleop sim`` assembles it — and renders the force that comes back.
+This is what `teleop sim --fast` does, minus its metrics and plots, so you can see how to build your
+own loop around the two stations. Run: ``python examples/teleop_sim.py``.
 """
 
 import numpy as np
 
 from wbc import (
     MasterStation,
-    MujocoWorld,
     SimulatedTouch,
-    SlaveStation,
-    Table,
-    TeleopController,
     UdpLink,
+    build_slave,
     controller_settings,
     load_robot,
     load_scenario,
-    table_obstacle,
 )
 
 scenario = load_scenario(None)  # the packaged default: reach, trace, press, re-clutch
-robot = load_robot("a2085")
 settings = controller_settings(scenario)
-
-# The slave: the MuJoCo arm on its table, and the controller that avoids the table and keep-out obstacles.
-world = MujocoWorld(scenario.obstacles, control_dt=settings.dt, table=Table())
-world.reset(np.array(scenario.robot.q0))
-controller = TeleopController(robot, settings, (*scenario.obstacles, table_obstacle(Table())))
 
 # The link: two UDP sockets on loopback; the ends open a session (a handshake inside their polls), and
 # the slave then answers the master of its session only.
 slave_end = UdpLink.slave_end()
 master_end = UdpLink.master_end(slave_end.address)
 
+# The master: the operator's simulated Touch and its station, as the settings tree has it (passivity,
+# damping, the rendered surface).
 touch = SimulatedTouch(scenario.master.waypoints)
-master = MasterStation(touch, master_end, settings.dt, passivity=settings.force.passivity, advance=touch.step)
-slave = SlaveStation(controller, world, slave_end, advance=world.step)
+master = MasterStation.from_settings(touch, master_end, settings, advance=touch.step)
 
-peak_force = 0.0
-for k in range(int(scenario.duration / settings.dt)):
-    now = k * settings.dt  # unpaced: a real loop would wait for the next millisecond here
+# The slave: the scenario's MuJoCo arm on its table, the controller that avoids the table and the
+# obstacles it is told of, and the recording of every cycle; ``t`` is the clock the recording keeps.
+t = np.zeros(1)
+slave = build_slave(scenario, slave_end, t, robot=load_robot("a2085"), paced=False)
+
+
+def operator(k: int, now: float) -> None:
+    """Each cycle, before the slave's: the simulated time, and the master's own cycle."""
+    t[0] = now  # unpaced: cycle k at k·dt, as fast as the machine allows
     master.tick(now)
-    slave.tick(now)
-    peak_force = max(peak_force, float(np.linalg.norm(world.contact_force())))
 
-tool = controller.output.tool_position
-print(f"{controller.counters.cycles} cycles, {controller.retargeter.counters.engagements} engagements")
-print(f"tool at {np.round(tool, 3)} m, peak contact force {peak_force:.1f} N")
-print(f"packets: {slave_end.counters.accepted} accepted, {slave_end.counters.rejected_total} rejected")
+
+with slave:  # leaving it closes the arm, the link and the recording (and would park a real arm)
+    slave.run(cycles=int(round(scenario.duration / settings.dt)), before=operator)
 master_end.close()
-slave_end.close()
+
+controller, signals = slave.controller, slave.signals()
+peak_force = float(np.linalg.norm(signals["contact_force"], axis=1).max())
+print(f"{controller.counters.cycles} cycles, {controller.retargeter.counters.engagements} engagements")
+print(f"tool at {np.round(controller.output.tool_position, 3)} m, peak contact force {peak_force:.1f} N")
+print(f"packets: {slave_end.counters.accepted} accepted, {slave_end.counters.rejected_total} rejected")

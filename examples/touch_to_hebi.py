@@ -1,4 +1,4 @@
-"""The study's real set-up: a Geomagic Touch through OpenHaptics drives the HEBI A-2085-06 arm.
+"""The study's real set-up on one PC: a Geomagic Touch through OpenHaptics drives the HEBI A-2085-06 arm.
 
 Start-up checklist (do it every time):
 1. Touch: run Touch Setup / Touch Diagnostic once; put the stylus in the inkwell so OpenHaptics
@@ -15,8 +15,9 @@ Start-up checklist (do it every time):
    toggles force feedback. If the Touch goes silent for 50 ms the arm brakes and holds, and moves again
    only after you release and press the clutch.
 
-Run: ``python examples/touch_to_hebi.py [cell.json]`` (Ctrl-C to stop: the arm brakes to rest under
-gravity compensation before its modules are released).
+The two stations are those of ``teleop master --device touch`` and ``teleop slave --backend hebi``, in
+one paced loop over a loopback link. Run: ``python examples/touch_to_hebi.py [cell.json]`` (Ctrl-C to
+stop: the arm brakes to rest under gravity compensation before its modules are released).
 """
 
 import sys
@@ -24,43 +25,32 @@ import time
 
 import numpy as np
 
-from wbc import (
-    HebiBackend,
-    PassivityController,
-    RateKeeper,
-    TeleopController,
-    TouchDevice,
-    load_arm_config,
-    load_robot,
-    park,
-)
+from wbc import MasterStation, TouchDevice, UdpLink, build_slave, load_arm_config, load_robot, stop_on_signals
 
 cell = load_arm_config(sys.argv[1] if len(sys.argv) > 1 else None)
-settings = cell.settings
-robot = load_robot("a2085")
-arm = HebiBackend.connect(**cell.connect_options())  # a clear error names what was looked for if absent
-touch = TouchDevice()  # a clear error names libHD.so or the HD error if the Touch is absent
-# HEBI closes its own position/velocity loops: the controller sends q, q̇ and the feed-forward effort.
-controller = TeleopController(robot, settings, cell.obstacles, position_command=True)
-controller.reset(arm.read())
-passivity = PassivityController(settings.dt, enabled=settings.force.passivity)
-pacer = RateKeeper(settings.dt)
-try:
-    while True:
-        now = time.monotonic()
-        sample = touch.read()  # None once the servo loop has stopped: the watchdog then holds the arm
-        out = controller.step(sample, arm.read(), now)
-        arm.write(out.command)
-        if sample is not None:
-            touch.write_force(passivity.update(out.master_force, sample.velocity))
-        pacer.wait()
-except KeyboardInterrupt:
-    pass
-finally:
-    touch.close()
-    park(controller, arm, "example stopping")  # never release an arm that may still move
-    arm.close()
-    print(
-        f"{controller.counters.cycles} cycles, deadline misses {pacer.misses}, "
-        f"tool at {np.round(controller.output.tool_position, 3)} m"
-    )
+slave_end = UdpLink.slave_end()
+master_end = UdpLink.master_end(slave_end.address)
+t = np.zeros(1)  # seconds since the loop began: the clock the recording keeps
+# The arm the config names (a clear error names what was looked for if absent), refused if it stands
+# inside the cell; HEBI closes its own position/velocity loops, so the controller sends q, q̇ and the
+# feed-forward effort.
+slave = build_slave(cell, slave_end, t, robot=load_robot("a2085"))
+with stop_on_signals() as stop, slave:  # leaving it parks the arm before its modules are released
+    touch = TouchDevice()  # a clear error names libHD.so or the HD error if the Touch is absent
+    master = MasterStation.from_settings(touch, master_end, cell.settings)
+    start = time.monotonic()
+
+    def operator(k: int, now: float) -> None:
+        t[0] = now - start
+        master.tick(now)  # the stylus read, its sample sent, the slave's force rendered
+
+    try:
+        loop = slave.run(stop=stop, start=start, before=operator)
+    finally:
+        touch.close()
+        master_end.close()
+controller = slave.controller
+print(
+    f"{controller.counters.cycles} cycles, deadline misses {loop.misses}, "
+    f"tool at {np.round(controller.output.tool_position, 3)} m"
+)

@@ -26,7 +26,7 @@ robot z. The ``retarget`` keys are shorthands for the controller settings ``reta
 ``force.scale`` and ``retarget.rotation``; a key left out takes the controller's default
 (:class:`wbc.control.settings.ControllerSettings`), and a quantity given both here and in
 ``controller`` is an error. The ``controller`` block is that settings tree (nested blocks, or the
-flat keys of older scenarios); :func:`wbc.runtime.session.controller_settings` checks it, the CLI
+flat keys of older scenarios); :func:`wbc.runtime.slave_station.controller_settings` checks it, the CLI
 right after loading. Obstacles are :class:`robots.obstacles.Obstacle` primitives in the robot base frame (m):
 ``type`` box (``size`` = full extents x, y, z), sphere (radius), cylinder or capsule (radius,
 length along the obstacle's z); optional ``rotation`` (3×3); ``contact`` true means the tool may

@@ -46,5 +46,5 @@ def without_plots() -> Iterator[None]:
     for fixtures that read a run's log, dataset or video, never its pictures. The plots themselves are
     checked where they are the point (tests/test_sim_session.py: the end-to-end run, the re-plot)."""
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr("wbc.runtime.session.plot_run", lambda *args, **kwargs: [])
+        patch.setattr("wbc.record.outputs.plot_run", lambda *args, **kwargs: [])
         yield

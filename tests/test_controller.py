@@ -117,13 +117,13 @@ def test_the_compiled_ik_drives_the_controller_like_the_oracle(robot):
         controller = TeleopController(robot, ControllerSettings())
         if oracle:
             ik = controller.ik
-            controller.ik = OracleIK(controller.reference, ik.tasks, ik.limits, ik.collision)
+            controller.ik = OracleIK(controller.ik_configuration, ik.tasks, ik.limits, ik.collision)
         state = _state(a2085.HOME)
         controller.reset(state)
         references, torques = [], []
         for k in range(1000):
             out = controller.step(_sample(k * DT, x=0.02 * np.sin(3 * k * DT)), state, k * DT)
-            references.append(controller.reference.q.copy())
+            references.append(controller.ik_configuration.q.copy())
             torques.append(out.command.tau.copy())
         runs.append((np.array(references), np.array(torques)))
     (q_native, tau_native), (q_oracle, tau_oracle) = runs

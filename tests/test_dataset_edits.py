@@ -158,7 +158,7 @@ def test_two_appends_at_once_both_land_the_second_waiting_in_one_line(root, monk
     ("argv", "runs"),
     [
         (["slave", "--duration", "0.2"], "wbc.runtime.remote.open_link"),
-        (["sim", "--fast", "--quiet"], "wbc.runtime.session.MujocoWorld"),
+        (["sim", "--fast", "--quiet"], "wbc.runtime.slave_station.MujocoWorld"),
     ],
     ids=["slave", "sim"],
 )
@@ -250,7 +250,7 @@ def test_a_disk_full_export_is_one_line_status_1(root, tmp_path, capsys, monkeyp
 
 
 def test_a_failed_append_of_a_run_names_the_log_it_is_kept_in(root, tmp_path, monkeypatch):
-    from wbc.runtime.session import append_to_dataset
+    from wbc.record.outputs import append_to_dataset
 
     log = tmp_path / "log.mcap"
     write_log(log, recording(), {})

@@ -24,7 +24,7 @@ from wbc.runtime import remote
 from wbc.runtime.force_control import ForceRequest, apply_force_control
 from wbc.runtime.master_station import MasterStation
 from wbc.runtime.operator_keys import SCALE_STEP
-from wbc.runtime.session import SlaveStation, controller_settings
+from wbc.runtime.slave_station import SlaveStation, controller_settings
 
 KEY = b"0123456789abcdef-shared-key"
 

@@ -21,7 +21,8 @@ from wbc.link.packets import ControlFlags, ForceControl, Kind, PacketCodec, Reje
 from wbc.link.udp import UdpLink
 from wbc.runtime.force_control import MAX_FORCE_SCALE, apply_force_control
 from wbc.runtime.master_station import MasterStation
-from wbc.runtime.session import SlaveStation, controller_settings, run_sim
+from wbc.runtime.session import run_sim
+from wbc.runtime.slave_station import SlaveStation, controller_settings
 
 KEY = b"0123456789abcdef-shared-key"
 

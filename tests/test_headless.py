@@ -48,7 +48,7 @@ def test_no_working_platform_is_one_line_before_the_session(tmp_path, capsys, mo
         raise AssertionError("the session was set up")
 
     monkeypatch.setattr(render.mujoco, "Renderer", no_context)
-    monkeypatch.setattr("wbc.runtime.session.MujocoWorld", session_started)
+    monkeypatch.setattr("wbc.runtime.slave_station.MujocoWorld", session_started)
     argv = ["sim", "--fast", "--quiet", "--out", str(tmp_path / "out"), "--dataset", str(tmp_path / "d")]
     assert main([*argv, "--task", "t"]) == 1  # a part missing at run time
     lines = capsys.readouterr().err.splitlines()

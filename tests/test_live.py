@@ -1,4 +1,4 @@
-"""The live view (wbc/record/live.py, wbc/runtime/live.py): what the stream carries, read back from the
+"""The live view (wbc/record/live.py, wbc/runtime/live_view.py): what the stream carries, read back from the
 .rrd the live process writes beside its gRPC server, and what a person sees: headless Chromium opens
 the address ``teleop sim --live`` prints, and the screenshot must show the arm.
 
@@ -35,7 +35,7 @@ from robots import a2085  # noqa: E402
 from robots.model import load_robot  # noqa: E402
 from sim.scenario import Scenario, load_scenario  # noqa: E402
 from wbc.record.live import LIVE_SIGNALS, LiveScene, LiveStream  # noqa: E402
-from wbc.runtime.live import LiveOptions  # noqa: E402
+from wbc.runtime.live_view import LiveOptions  # noqa: E402
 from wbc.runtime.session import run_sim  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

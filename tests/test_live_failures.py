@@ -101,7 +101,7 @@ def test_the_stream_server_holds_to_a_memory_bound(capfd):
 def test_teleop_sim_live_writes_everything_when_the_live_process_is_killed(tmp_path, monkeypatch, capfd):
     """Row 4 through ``teleop sim --live`` (unpaced): the live process is killed at the 100th frame;
     the run ends normally with every output written, and says once that it lost the view."""
-    from wbc.runtime.live import LiveOptions
+    from wbc.runtime.live_view import LiveOptions
     from wbc.runtime.session import run_sim
 
     tick = LiveStream.tick

@@ -16,6 +16,7 @@ import pytest
 from sim.scenario import load_scenario
 from wbc.bench.memory import children, measure
 from wbc.record.log import read_log
+from wbc.record.recorder import layout_path
 
 TELEOP = [sys.executable, "-m", "wbc.cli"]
 ENV = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
@@ -102,6 +103,8 @@ def test_sigint_on_the_fast_sim_writes_its_outputs(tmp_path):
     try:
         recording = out / "recording.f64"
         assert _wait_for(lambda: recording.exists() and recording.stat().st_size > 2_000_000, 120.0)
+        width = json.loads(layout_path(recording).read_text())["width"]
+        on_disk = recording.stat().st_size // (8 * width)  # rows recorded by the time of the signal
         sim.send_signal(signal.SIGINT)
         _, stderr = sim.communicate(timeout=300)
     finally:
@@ -109,5 +112,5 @@ def test_sigint_on_the_fast_sim_writes_its_outputs(tmp_path):
             sim.kill()
     assert sim.returncode == 0 and "Traceback" not in stderr, stderr
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["stopped_by_signal"] is True and metrics["cycles"] > 2000
+    assert metrics["stopped_by_signal"] is True and metrics["cycles"] >= on_disk > 1500  # none lost
     assert len(read_log(out / "log.mcap")[0]["t"]) == metrics["cycles"]

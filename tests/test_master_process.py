@@ -10,6 +10,7 @@ import pytest
 
 from robots.errors import TeleopError
 from sim.network import NetworkConfig
+from wbc.control.settings import ControllerSettings
 from wbc.runtime.master_station import MasterJob, MasterProcess
 
 
@@ -17,7 +18,7 @@ def test_a_failed_master_process_is_one_line_of_the_error_base():
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
-    job = MasterJob((), ("127.0.0.1", port), 1e-3, True, NetworkConfig(), 0.05, 10)  # no waypoints
+    job = MasterJob((), ("127.0.0.1", port), ControllerSettings(), NetworkConfig(), 0.05, 10)  # no waypoints
     with pytest.raises(TeleopError) as failed:
         MasterProcess(job)
     message = str(failed.value)

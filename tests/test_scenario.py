@@ -15,7 +15,7 @@ from robots.model import load_a2085
 from robots.obstacles import Obstacle
 from sim.scenario import Scenario, ScenarioError, load_scenario
 from sim.touch_sim import OperatorScript, Waypoint
-from wbc.runtime.session import controller_settings
+from wbc.runtime.slave_station import controller_settings
 
 CLUTCH = 1
 

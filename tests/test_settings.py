@@ -16,7 +16,7 @@ from sim.scenario import Scenario, load_scenario
 from wbc.control.controller import TeleopController
 from wbc.control.settings import FLAT_KEYS, GONE, MAX_WATCHDOG_S, ControllerSettings
 from wbc.runtime.master_station import MasterStation
-from wbc.runtime.session import controller_settings
+from wbc.runtime.slave_station import controller_settings
 
 
 def _changed(value):

@@ -23,6 +23,7 @@ from _scenarios import FREE, PRESS
 from robots.touch import MAX_FORCE
 from sim.network import NetworkConfig
 from sim.scenario import Scenario
+from wbc.control.settings import ControllerSettings
 from wbc.link.udp import UdpLink
 from wbc.runtime.master_station import MasterJob, MasterProcess, MasterRecord
 from wbc.runtime.session import run_sim
@@ -140,9 +141,9 @@ def test_watchdog_trips_and_the_arm_comes_to_rest(tmp_path):
     from robots.model import load_robot
     from sim.touch_sim import SimulatedTouch
     from sim.world import MujocoWorld
-    from wbc.control.controller import TeleopController
+    from wbc.control.controller import Flag, TeleopController
     from wbc.runtime.master_station import MasterStation
-    from wbc.runtime.session import SlaveStation, controller_settings
+    from wbc.runtime.slave_station import SlaveStation, controller_settings
 
     scenario = _scenario(FREE, obstacles=())
     robot = load_robot()
@@ -163,7 +164,7 @@ def test_watchdog_trips_and_the_arm_comes_to_rest(tmp_path):
         if now[0] < cut:
             master.tick(now[0])
         slave.tick(now[0])
-        hold.append(controller.output.flags[1])
+        hold.append(controller.output.flags[Flag.HOLD])
         dq.append(world.state.dq.copy())
         dq_ref.append(controller.joint_reference.reference.dq.copy())
         ddq_ref.append(controller.joint_reference.reference.ddq.copy())
@@ -173,7 +174,8 @@ def test_watchdog_trips_and_the_arm_comes_to_rest(tmp_path):
         now[0] = k * settings.dt
         master.tick(now[0])
         slave.tick(now[0])
-        resumed.append((controller.output.flags[0], controller.output.flags[1], touch.read().clutch))
+        flags = controller.output.flags
+        resumed.append((flags[Flag.ENGAGED], flags[Flag.HOLD], touch.read().clutch))
     master_end.close()
     slave_end.close()
     resumed = np.array(resumed)
@@ -273,7 +275,7 @@ def test_master_record_is_sampled_and_held_at_the_slave_cycles():
 
 def test_a_master_process_that_fails_is_a_clear_error():
     """A job the simulated Touch refuses (no waypoints) ends the child; the parent raises its error."""
-    job = MasterJob((), ("127.0.0.1", _free_port()), 1e-3, True, NetworkConfig(), 0.05, 10)
+    job = MasterJob((), ("127.0.0.1", _free_port()), ControllerSettings(), NetworkConfig(), 0.05, 10)
     with pytest.raises(RuntimeError, match="(?s)the master process failed.*at least one waypoint"):
         MasterProcess(job)
 
@@ -281,8 +283,8 @@ def test_a_master_process_that_fails_is_a_clear_error():
 def test_a_master_process_that_dies_mid_run_is_reported_at_once():
     """Killed after it started, the master process is reported by the next check, not at the end."""
     slave_end = UdpLink.slave_end()
-    master = MasterProcess(MasterJob(tuple(_scenario(FREE).master.waypoints), slave_end.address, 1e-3,
-                                     True, NetworkConfig(), 0.05, 5000))  # fmt: skip
+    master = MasterProcess(MasterJob(tuple(_scenario(FREE).master.waypoints), slave_end.address,
+                                     ControllerSettings(), NetworkConfig(), 0.05, 5000))  # fmt: skip
     try:
         master.start(time.monotonic())
         master.check()  # running: nothing to report

@@ -15,8 +15,9 @@ The package, one room per concern (each room's docstring says what it owns and m
   joint reference, the torque layer, contact estimation, the watchdog.
 - ``wbc.link``: the master ↔ slave packets, their codec kernel, sessions, the UDP and Zenoh transports.
 - ``wbc.record``: recording a run, its MCAP log, metrics, clearances, plots, datasets, the live view.
-- ``wbc.runtime``: the stations, the master process, pacing, the simulated session, the remote
-  halves, replay, parking a real arm.
+- ``wbc.runtime``: the stations and the one assembly of the slave, the master process, the simulated
+  session, the remote halves, replay, parking a real arm.
+- ``wbc.timing``: the one loop driver, pacing, stopping on a signal.
 - ``wbc.bench``: benchmarks, machine floors, the model report; nothing imports it.
 
 ``wbc.cli`` is the ``teleop`` command. Below ``wbc`` lie ``tasks``, ``retarget`` and ``sim``, and below
@@ -69,9 +70,11 @@ _EXPORTS = {
     "Scenario": "sim.scenario",
     "load_scenario": "sim.scenario",
     "run_sim": "wbc.runtime.session",
-    "SlaveStation": "wbc.runtime.session",
-    "controller_settings": "wbc.runtime.session",
-    "table_obstacle": "wbc.runtime.session",
+    "SlaveStation": "wbc.runtime.slave_station",
+    "SlaveLoop": "wbc.runtime.slave_station",
+    "build_slave": "wbc.runtime.slave_station",
+    "controller_settings": "wbc.runtime.slave_station",
+    "table_obstacle": "wbc.runtime.slave_station",
     "MasterStation": "wbc.runtime.master_station",
     "run_master": "wbc.runtime.remote",
     "run_slave": "wbc.runtime.remote",
@@ -79,6 +82,7 @@ _EXPORTS = {
     "load_arm_config": "wbc.runtime.arm_config",
     "park": "wbc.runtime.park",
     "RateKeeper": "wbc.timing.pacing",
+    "stop_on_signals": "wbc.timing.stop",
     "UdpLink": "wbc.link.udp",
     # backends and devices
     "MujocoWorld": "sim.world",

@@ -13,7 +13,7 @@ from robots.errors import ConfigurationError, TeleopError
 from sim.headless import choose_gl
 
 if TYPE_CHECKING:
-    from wbc.runtime.live import LiveOptions
+    from wbc.runtime.live_view import LiveOptions
 
 from wbc.dataset_commands import add_commands, add_dataset_options, dataset_request
 
@@ -111,7 +111,7 @@ def _scenario(args: argparse.Namespace):
     """The scenario named on the command line (None: the packaged one), its controller settings
     checked at once, so a bad setting stops the run before anything starts (the file named)."""
     from sim.scenario import load_scenario
-    from wbc.runtime.session import controller_settings
+    from wbc.runtime.slave_station import controller_settings
 
     scenario = load_scenario(args.scenario)
     try:
@@ -136,7 +136,7 @@ def _live(args: argparse.Namespace, out: Path | None) -> LiveOptions | None:
     """The live view's options when ``--live`` was given (the stream is also kept as OUT/live.rrd)."""
     if not getattr(args, "live", False):
         return None
-    from wbc.runtime.live import LiveOptions
+    from wbc.runtime.live_view import LiveOptions
 
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

@@ -67,7 +67,7 @@ def _print_dataset(root: Path) -> None:
 def _export(args: argparse.Namespace) -> int:
     from sim.scenario import Scenario, ScenarioError, load_scenario
     from wbc.record.log import read_log
-    from wbc.runtime.session import append_to_dataset
+    from wbc.record.outputs import append_to_dataset
 
     request = dataset_request(args)
     if request is None:

@@ -28,7 +28,7 @@ import numpy as np
 from sim.scenario import load_scenario
 from wbc.bench.machine_floor import FLOOR_KINDS, run_floor
 from wbc.record.live import LIVE_SIGNALS, LiveScene, LiveStream
-from wbc.runtime.live import LiveOptions
+from wbc.runtime.live_view import LiveOptions
 from wbc.runtime.session import run_sim
 from wbc.timing.steal import steal_seconds, steal_since
 
@@ -79,7 +79,7 @@ def _paint_cost_ms(frames: int = 500) -> float:
 
     from sim.world import scene_spec
     from wbc.record.live import LiveJob, _Painter
-    from wbc.runtime.live import scene_from_model
+    from wbc.runtime.live_view import scene_from_model
 
     scenario = load_scenario(None)
     scene = scene_from_model(scene_spec(scenario.obstacles).compile(), np.eye(3), 1.0)

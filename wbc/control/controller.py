@@ -69,6 +69,18 @@ STAGES = ("retarget", "ik", "reference", "torque", "reflect")
 PAYLOAD_EVERY = 10
 
 
+class Flag(enum.IntEnum):
+    """The cycle's yes/no outputs by name: each one's index in :attr:`CycleOutput.flags` (1 yes, 0 no).
+    The log records them under these names in lower case, but for ``reference_ok``."""
+
+    ENGAGED = 0  #: the clutch is engaged and the controller follows the master
+    HOLD = 1  #: the watchdog holds the arm (the master went silent)
+    IK_OK = 2  #: the IK solved this cycle's step
+    REFERENCE_OK = 3  #: the joint reference took this cycle's step
+    GOVERNED = 4  #: the approach to a declared contact obstacle was slowed
+    TOUCHING = 5  #: the tool touches something, as measured
+
+
 class Mode(enum.IntEnum):
     """What the cycle is doing: following the master, or holding because the master went silent."""
 
@@ -116,17 +128,21 @@ class CycleOutput:
     #: The plane the tool touches, n·x = w in the stylus's coordinates (Touch frame; zero normal: none).
     surface_normal: np.ndarray = field(default_factory=lambda: np.zeros(3))
     surface_offset: np.ndarray = field(default_factory=lambda: np.zeros(1))
-    #: engaged, hold, IK ok, reference ok, approach governed near a contact obstacle, tool touching
-    flags: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    #: The cycle's flags, indexed by :class:`Flag` (:meth:`flag` gives one by name).
+    flags: np.ndarray = field(default_factory=lambda: np.zeros(len(Flag)))
     #: The accelerations the modules' torque allows at the reference's state this cycle (rad/s²).
     acceleration_limit: np.ndarray = field(default_factory=lambda: np.zeros(6))
     compute_us: np.ndarray = field(default_factory=lambda: np.zeros(1))
     #: Time in each stage (µs): retarget, IK, joint reference, torque layer, force reflection.
     stage_us: np.ndarray = field(default_factory=lambda: np.zeros(len(STAGES)))
 
+    def flag(self, which: Flag) -> np.ndarray:
+        """Flag ``which`` as a one-element view into :attr:`flags`: a live buffer to record or show."""
+        return self.flags[which : which + 1]
+
     @property
     def engaged(self) -> bool:
-        return bool(self.flags[0])
+        return bool(self.flags[Flag.ENGAGED])
 
 
 class TeleopController:
@@ -156,7 +172,8 @@ class TeleopController:
             orientation_mode=OrientationMode[s.retarget.orientation_mode.upper()],
         )
         self.retargeter = PoseRetargeter(self.alignment)
-        self.reference = Configuration(robot)
+        #: The IK's own configuration, q_ik (the joint reference q_ref is :attr:`joint_reference`'s).
+        self.ik_configuration = Configuration(robot)
         # Tool-frame kinematics of q_ik (the retargeter's anchor); the measured q's are the estimator's.
         self._anchor = robot.model.createData()
         self._tool = robot.frame_id(robot.tool_frame)
@@ -184,7 +201,7 @@ class TeleopController:
             )
         self.acceleration_limit = AccelerationLimit(limits)
         self.ik = NativeIK(
-            self.reference,
+            self.ik_configuration,
             [self.pose_task, self.posture_task, DampingTask(1e-6)],
             limits=[VelocityLimit(limits), ConfigurationLimit(limits), self.acceleration_limit],
             collision=collision,
@@ -236,15 +253,15 @@ class TeleopController:
 
         The IK then solves one discarded step from there and is reset again: its first call ever
         first-touches its memory, which cycle 0 would otherwise pay inside its period."""
-        self.reference.update(state.q)
+        self.ik_configuration.update(state.q)
         if all_finite(state.q):
             measured = self._tool_pose(self._anchor, state.q)
             self.output.tool_position[:] = measured.translation
             self.output.tool_rotation[:] = measured.rotation
         self.posture_task.set_target(state.q)
-        tool = self._tool_pose(self._anchor, self.reference.q)
+        tool = self._tool_pose(self._anchor, self.ik_configuration.q)
         self.pose_task.set_target(tool.translation, tool.rotation)
-        self.ik.solve(self.reference, self.dt)
+        self.ik.solve(self.ik_configuration, self.dt)
         self.ik.reset()
         self.joint_reference.reset(state.q)
         self.torque.reset()
@@ -297,7 +314,7 @@ class TeleopController:
             out.tool_rotation[:] = estimator.rotation
 
         # Retarget, anchored on the reference tool pose.
-        tool = self._tool_pose(self._anchor, self.reference.q)
+        tool = self._tool_pose(self._anchor, self.ik_configuration.q)
         self._pose.position[:] = tool.translation
         self._pose.rotation[:] = tool.rotation
         accepted = self.retargeter.counters.accepted
@@ -336,21 +353,21 @@ class TeleopController:
         ik_ok = True
         if engaged:
             if not self._following:  # (re-)engaged: the IK starts from the held reference
-                self.reference.update(joint_reference.reference.q)
+                self.ik_configuration.update(joint_reference.reference.q)
                 self.ik.reset(joint_reference.reference.dq)
                 self._following = True
             self.pose_task.set_target(self.approach.position, self.approach.rotation)
             out.ik_target_position[:] = self.approach.position
             bounds = self.acceleration_limit.acceleration
-            self.torque.acceleration_bounds(self.reference.q, joint_reference.reference.dq, bounds)
+            self.torque.acceleration_bounds(self.ik_configuration.q, joint_reference.reference.dq, bounds)
             if self.settings.smoothing.acceleration_scale != 1.0:
                 bounds *= self.settings.smoothing.acceleration_scale
-            result = self.ik.solve(self.reference, self.dt)
+            result = self.ik.solve(self.ik_configuration, self.dt)
             ik_ok = result.status is IKStatus.SOLVED
             t_ik = clock()
             if ik_ok:
-                self.reference.integrate_inplace(result.v, self.dt)
-                reference = joint_reference.follow(self.reference.q, result.v)
+                self.ik_configuration.integrate_inplace(result.v, self.dt)
+                reference = joint_reference.follow(self.ik_configuration.q, result.v)
             else:
                 self.counters.ik_fallbacks += 1
             if not (ik_ok and reference.ok):
@@ -360,7 +377,7 @@ class TeleopController:
             t_ik = clock()
         if not self._following:
             reference = joint_reference.brake(self.acceleration_limit.acceleration)
-            self.reference.update(reference.q)
+            self.ik_configuration.update(reference.q)
         out.acceleration_limit[:] = self.acceleration_limit.acceleration
         t_reference = clock()
         if not reference.ok:
@@ -375,12 +392,9 @@ class TeleopController:
         if not (all_finite(state.q) and all_finite(state.dq)):
             self.counters.bad_states += 1
         command = out.command
-        if self.position_command:
-            command.tau[:] = self.torque.feedforward_effort(state.q, reference.dq, ddq)
-            command.q[:] = reference.q
-            command.dq[:] = reference.dq
-        else:
-            command.tau[:] = self.torque.compute(state.q, state.dq, reference.q, reference.dq, ddq)
+        self.torque.fill_command(
+            command, self.position_command, reference.q, reference.dq, ddq, state.q, state.dq
+        )
         if pressing and estimator.valid:  # τ += Jᵀ [−F n; 0]
             command.tau += estimator.jacobian.T @ self.contact_guard.press_wrench(out.tool_position)
             np.clip(command.tau, -self.limits.effort, self.limits.effort, out=command.tau)
@@ -407,7 +421,7 @@ class TeleopController:
         out.payload_estimate[1:] = estimator.payload.com
         t_reflect = clock()
 
-        out.flags[:] = (
+        out.flags[:] = (  # in Flag's order
             engaged,
             self.mode is Mode.HOLD,
             ik_ok,

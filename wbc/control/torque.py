@@ -42,6 +42,7 @@ import pinocchio as pin
 
 from robots import a2085
 from robots.errors import ConfigurationError
+from robots.interfaces import ArmCommand
 from robots.model import RobotModel
 from robots.payload import Payload
 from wbc.control import _torque_kernel
@@ -280,3 +281,32 @@ class TorqueController:
         if flags:
             self._count(flags)
         return self._tau_view
+
+    def fill_command(
+        self,
+        command: ArmCommand,
+        position_command: bool,
+        q_ref: np.ndarray,
+        dq_ref: np.ndarray,
+        ddq_ref: np.ndarray,
+        q: np.ndarray | None = None,
+        dq: np.ndarray | None = None,
+    ) -> ArmCommand:
+        """Write the arm's command for the reference (q_ref, q̇_ref, q̈_ref) at the measured (q, q̇): the one
+        place where the backend's kind decides what it is sent.
+
+        - A torque-controlled backend (MuJoCo): τ = :meth:`compute`, the full law.
+        - A backend that closes its own position and velocity loops (``position_command``, HEBI): the
+          set-points q_ref, q̇_ref and τ = :meth:`feedforward_effort` at the measured q.
+
+        ``q`` None: the arm's feedback is lost, so nothing can be fed back; τ is then the feed-forward
+        effort at q_ref (the modules of a position-commanded arm hold their own set-point)."""
+        if position_command:
+            command.tau[:] = self.feedforward_effort(q_ref if q is None else q, dq_ref, ddq_ref)
+            command.q[:] = q_ref
+            command.dq[:] = dq_ref
+        elif q is None:
+            command.tau[:] = self.feedforward_effort(q_ref, dq_ref, ddq_ref)
+        else:
+            command.tau[:] = self.compute(q, dq, q_ref, dq_ref, ddq_ref)
+        return command

@@ -302,3 +302,27 @@ def _payload_metrics(signals: dict[str, np.ndarray], t: np.ndarray) -> dict[str,
     outside = np.flatnonzero(np.abs(mass - final) > PAYLOAD_SETTLED)
     settle = float(t[outside[-1] + 1] - t[0]) if outside.size else 0.0
     return {"payload_estimate_kg": final, "payload_settle_s": settle}
+
+
+def loop_statistics(work: np.ndarray, period: float) -> dict[str, float | int]:
+    """The slave loop iteration's work (the controller, its link end, the physics, the recording; µs):
+    median, p99, max, and how many iterations overran by more than a whole period (stalls of the
+    process, not slow cycles)."""
+    return {
+        "loop_median_us": float(np.median(work)),
+        "loop_p99_us": float(np.percentile(work, 99)),
+        "loop_max_us": float(work.max()),
+        "loop_stalls": int(np.count_nonzero(work > 2e6 * period)),
+    }
+
+
+def link_statistics(receive_us: np.ndarray) -> dict[str, float]:
+    """The slave loop's receive slice (the link's poll, µs, every recorded cycle): median, p99 and max
+    (NaN for a run that recorded no cycle)."""
+    if not len(receive_us):
+        return dict.fromkeys(("link_median_us", "link_p99_us", "link_max_us"), float("nan"))
+    return {
+        "link_median_us": float(np.median(receive_us)),
+        "link_p99_us": float(np.percentile(receive_us, 99)),
+        "link_max_us": float(receive_us.max()),
+    }

@@ -7,7 +7,7 @@ The master resends its request every ``RESEND_S`` until the feedback shows it, a
 ``GIVE_UP_S``: a lost packet costs a resend, not the change. Both ends hold the scale to one bound,
 :data:`~retarget.haptics.MAX_FORCE_SCALE`: the master asks for no more (and says what it asked for),
 the slave refuses more. The controls belong to the session that sent them: a new session starts at
-the configured scale and feedback state (:class:`~wbc.runtime.session.SlaveStation`).
+the configured scale and feedback state (:class:`~wbc.runtime.slave_station.SlaveStation`).
 """
 
 from __future__ import annotations

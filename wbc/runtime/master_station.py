@@ -34,7 +34,8 @@ from retarget.thermal import ThermalLimit
 from robots.interfaces import BUTTON_CLUTCH, MasterDevice, MasterSample
 from sim.network import ImpairedLink, NetworkConfig
 from sim.touch_sim import SimulatedTouch, Waypoint
-from wbc.control.settings import MASTER_DAMPING, SURFACE_DAMPING, SURFACE_STIFFNESS
+from wbc.control.settings import MASTER_DAMPING, SURFACE_DAMPING, SURFACE_STIFFNESS, ControllerSettings
+from wbc.link.endpoint import LinkEndpoint
 from wbc.link.packets import SlaveFeedback
 from wbc.link.udp import UdpLink
 from wbc.record.recorder import Recorder, read_recording
@@ -65,7 +66,7 @@ class MasterStation:
     def __init__(
         self,
         device: MasterDevice,
-        link: UdpLink | ImpairedLink,
+        link: LinkEndpoint | ImpairedLink,
         dt: float,
         passivity: bool = True,
         advance: Callable[[float], object] | None = None,
@@ -101,6 +102,28 @@ class MasterStation:
         self._sessions = 0
         self._await_release = False
         self._released = MasterSample()
+
+    @classmethod
+    def from_settings(
+        cls,
+        device: MasterDevice,
+        link: LinkEndpoint | ImpairedLink,
+        settings: ControllerSettings,
+        advance: Callable[[float], object] | None = None,
+    ) -> MasterStation:
+        """The station as the settings tree has it: its period ``dt``, the passivity layer on or off
+        (``force.passivity``), the damping and the rendered surface (the ``master`` block)."""
+        master = settings.master
+        return cls(
+            device,
+            link,
+            settings.dt,
+            settings.force.passivity,
+            advance=advance,
+            damping=master.damping,
+            surface_stiffness=master.surface_stiffness,
+            surface_damping=master.surface_damping,
+        )
 
     def tick(self, now: float) -> None:
         if self.advance is not None:
@@ -164,23 +187,19 @@ class MasterStation:
 
 @dataclass(frozen=True)
 class MasterJob:
-    """What the master process needs: the operator script, the slave's address, the control period,
-    whether the passivity controller acts, the link's impairments and packet age limit, the most
-    cycles it may run (it runs until stopped; the slave's loop, which does not catch up after a
-    deadline miss, ends a little after its nominal duration), and the file it streams its recording
-    to (:class:`~wbc.record.recorder.Recorder`; a temporary file when None)."""
+    """What the master process needs: the operator script, the slave's address, the controller's
+    settings (the station's, :meth:`MasterStation.from_settings`), the link's impairments and packet
+    age limit, the most cycles it may run (it runs until stopped; the slave's loop, which does not
+    catch up after a deadline miss, ends a little after its nominal duration), and the file it streams
+    its recording to (:class:`~wbc.record.recorder.Recorder`; a temporary file when None)."""
 
     waypoints: tuple[Waypoint, ...]
     peer: tuple[str, int]
-    dt: float
-    passivity: bool
+    settings: ControllerSettings
     network: NetworkConfig
     max_age: float
     cycles: int
     record_path: str | None = None
-    damping: float = MASTER_DAMPING
-    surface_stiffness: float = SURFACE_STIFFNESS
-    surface_damping: float = SURFACE_DAMPING
 
 
 @dataclass
@@ -253,7 +272,7 @@ class MasterProcess:
         self._process.wait(timeout=5.0)
         signals = read_recording(Path(self._job.record_path))
         return MasterRecord(
-            self._job.dt, signals["master_force"], signals["po_energy"][:, 0], late, activations
+            self._job.settings.dt, signals["master_force"], signals["po_energy"][:, 0], late, activations
         )
 
     def close(self) -> None:
@@ -292,22 +311,14 @@ def _serve(job: MasterJob, connection: Connection) -> None:
     record."""
     try:
         touch = SimulatedTouch(job.waypoints)
+        dt = job.settings.dt
         # The link stamps each packet with its cycle's due time t₀ + k·dt: the instant the hand was where
         # the sample says, even when a late cycle is caught up (sent after its time, with the ones after).
         due = [0.0]
         link = ImpairedLink(
             UdpLink.master_end(job.peer, max_age=job.max_age, clock=lambda: due[0]), job.network
         )
-        station = MasterStation(
-            touch,
-            link,
-            job.dt,
-            job.passivity,
-            advance=touch.step,
-            damping=job.damping,
-            surface_stiffness=job.surface_stiffness,
-            surface_damping=job.surface_damping,
-        )
+        station = MasterStation.from_settings(touch, link, job.settings, advance=touch.step)
         recorder = Recorder(Path(job.record_path) if job.record_path is not None else None)
         recorder.bind("master_force", station.rendered)
         recorder.bind_scalar("po_energy", lambda: station.passivity.energy)
@@ -320,14 +331,12 @@ def _serve(job: MasterJob, connection: Connection) -> None:
             if connection.poll():
                 told[0] = True
                 return True
-            due[0] = t0 + k * job.dt
+            due[0] = t0 + k * dt
             station.tick(now)
             recorder.record()
             return False
 
-        result = run_loop(
-            step, job.dt, Schedule.CATCH_UP, cycles=job.cycles, start=t0, idle=recorder.flush_block
-        )
+        result = run_loop(step, dt, Schedule.CATCH_UP, cycles=job.cycles, start=t0, idle=recorder.flush_block)
         late, stopped = result.misses, told[0]
         touch.close()
         link.close()

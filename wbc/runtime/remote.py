@@ -25,7 +25,6 @@ statistics are computed from that recording after the loop; the master keeps onl
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -35,34 +34,21 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from robots.interfaces import Backend, MasterDevice
-from robots.model import load_robot
+from robots.interfaces import MasterDevice
 from sim.scenario import Scenario
 from sim.touch_sim import SimulatedTouch
-from sim.world import MujocoWorld, Table, scene_spec
-from wbc.control.controller import TeleopController
 from wbc.link.packets import Status
 from wbc.link.transports import LinkOptions, open_link
-from wbc.record.log import write_log
-from wbc.record.recorder import Recorder, layout_path
-from wbc.runtime.arm_config import ArmConfig, check_measured_start, load_arm_config
+from wbc.record.metrics import link_statistics
+from wbc.record.outputs import RECORDING, append_to_dataset, prepare_outputs, write_outputs
+from wbc.record.recorder import Recorder
+from wbc.runtime.arm_config import ArmConfig, load_arm_config
 from wbc.runtime.errors import SessionError
-from wbc.runtime.histogram import LogHistogram
-from wbc.runtime.live import LiveOptions, open_live
+from wbc.runtime.live_view import LiveOptions
 from wbc.runtime.master_station import MasterStation
 from wbc.runtime.operator_keys import HELP, apply_key, terminal_keys
-from wbc.runtime.park import park
 from wbc.runtime.refusals import HelloRefusals
-from wbc.runtime.session import (
-    RECORDING,
-    SlaveStation,
-    append_to_dataset,
-    bind_signals,
-    build_twin,
-    controller_settings,
-    prepare_outputs,
-    twin_controller,
-)
+from wbc.runtime.slave_station import build_slave, controller_settings
 from wbc.timing.loop import Schedule, run_loop
 from wbc.timing.stop import stop_on_signals
 
@@ -146,16 +132,7 @@ def run_master(
     except BaseException:
         end.close()
         raise
-    station = MasterStation(
-        touch,
-        end,
-        settings.dt,
-        settings.force.passivity,
-        advance=advance,
-        damping=settings.master.damping,
-        surface_stiffness=settings.master.surface_stiffness,
-        surface_damping=settings.master.surface_damping,
-    )
+    station = MasterStation.from_settings(touch, end, settings, advance=advance)
     target = _describe(options)
     failure: str | None = None
     start = time.monotonic()
@@ -216,10 +193,7 @@ def run_master(
     }
     if recorder is not None:
         result["cycles"] = recorder.count
-        (out_dir / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
-        write_log(out_dir / "log.mcap", recorder.series(), result)
-        (out_dir / RECORDING).unlink(missing_ok=True)
-        layout_path(out_dir / RECORDING).unlink(missing_ok=True)
+        write_outputs(out_dir, recorder.series(), result)
     if failure is not None:
         raise SessionError(failure)
     return result
@@ -304,74 +278,34 @@ def run_slave(
 ) -> dict:
     """Serve the master until the duration ends or a signal arrives; writes metrics.json and log.mcap
     into ``out_dir`` and appends the session to ``dataset`` when given; ``live`` streams the arm to the
-    browser meanwhile (:mod:`wbc.runtime.live`).
+    browser meanwhile (:mod:`wbc.runtime.live_view`).
 
     The simulated arm (``backend`` "mujoco") lives in the scenario's world and takes its settings. The
     real arm ("hebi") takes its modules, cell, workspace and settings from ``arm_config`` (None: the
     packaged config), never from the simulation's scenario; it is parked before its modules are
-    released, however the loop ends, and an exception in the loop is then raised as a SessionError."""
+    released, however the loop ends, and an exception in the loop is then raised as a SessionError.
+    Either is :func:`~wbc.runtime.slave_station.build_slave`'s."""
     prepare_outputs(dataset)
-    robot = load_robot()
-    table = Table()
-    arm: Backend
-    world: MujocoWorld | None = None
     if backend == "mujoco":
-        settings, cell = controller_settings(scenario), scenario.obstacles
-        world = build_twin(scenario, settings.dt, table)
-        arm, advance = world, world.step
-        controller = twin_controller(scenario, settings, robot, table)
+        cell: Scenario | ArmConfig = scenario
     elif backend == "hebi":
-        from robots.devices.hebi import HebiBackend
-
-        arm_config = arm_config if arm_config is not None else load_arm_config()
-        settings, cell = arm_config.settings, arm_config.obstacles
-        arm, advance = HebiBackend.connect(**arm_config.connect_options()), None
-        try:
-            check_measured_start(arm.read().q, cell)
-        except BaseException:
-            arm.close()
-            raise
-        controller = TeleopController(
-            robot.carrying(arm_config.payload), settings, cell, position_command=True
-        )
+        cell = arm_config if arm_config is not None else load_arm_config()
     else:
         raise ValueError(f"unknown backend {backend!r}; use 'mujoco' or 'hebi'")
     options = link if link is not None else LinkOptions("udp", listen, remote=remote)
-    try:
-        end = open_link(options, False, key)
-    except BaseException:
-        arm.close()
-        raise
-    station = SlaveStation(controller, arm, end, advance=advance)
-    stream = None
-    if live is not None:
-        model = world.model if world is not None else scene_spec(cell, table=table).compile()
-        try:
-            stream = open_live(live, station, model, None, lambda: math.nan, cycles=None)
-        except BaseException:
-            arm.close()
-            end.close()
-            raise
-    recorder = Recorder(out_dir / RECORDING if out_dir is not None else None)
+    end = open_link(options, False, key)
     elapsed = np.zeros(1)
-    loop_us = np.zeros(1)
-    bind_signals(recorder, station, None, world, elapsed)
-    recorder.bind_late("loop_us", loop_us)
-    recorder.allocate()
-    receive = LogHistogram()
+    slave = build_slave(cell, end, elapsed, out_dir=out_dir, live=live)
+    controller = slave.controller
     refusals = HelloRefusals(end, _say)
     travel = [0.0]
     last_tool = np.array(controller.output.tool_position)
     sessions = [0]
 
-    def tick(now: float) -> None:
+    def before(k: int, now: float) -> None:
         elapsed[0] = now - start
-        station.tick(now)
-        if world is not None:
-            world.contact_wrench()
-        recorder.record()
-        if stream is not None:
-            stream.tick(now - start)
+
+    def after(k: int, now: float) -> None:
         if end.counters.sessions != sessions[0]:
             sessions[0] = end.counters.sessions
             force = controller.force
@@ -380,46 +314,23 @@ def run_slave(
                 f"{force.force_scale_goal:.3f}, feedback {'on' if force.enabled else 'off'})"
             )
         refusals.check(now)
-        receive.add(float(station.link_us[0]))
         tool = controller.output.tool_position
         travel[0] += math.dist(tool, last_tool)
         last_tool[:] = tool
 
-    def after_work(work_s: float) -> None:
-        loop_us[0] = 1e6 * work_s
-        recorder.complete()
-
-    station.start()
+    slave.station.start()
     last_tool[:] = controller.output.tool_position
     start = time.monotonic()
-    fault: BaseException | None = None
-    misses = 0
     with stop_on_signals() as stop:
         try:
-            misses = run_loop(
-                lambda k, now: tick(now),
-                settings.dt,
-                Schedule.RESTART,
-                duration=duration,
-                stop=stop,
-                after_work=after_work,
-                idle=recorder.flush_block,
-            ).misses
-        except Exception as error:  # noqa: BLE001 — parked, then reported as one line
-            fault = error
-        finally:
-            if advance is None:  # a real arm: never released while it may move
-                why = "signal" if stop.requested else "duration over" if fault is None else "fault"
-                park(controller, arm, f"slave stopping ({why})")
-            recorder.close()
-            arm.close()
-            end.close()
-            if stream is not None:
-                stream.close()
-    if fault is not None:
-        raise SessionError(f"the slave's control loop failed: {type(fault).__name__}: {fault}") from fault
+            with slave:  # a real arm is parked before it is released, whatever ends the loop
+                misses = slave.run(
+                    duration=duration, stop=stop, start=start, before=before, after=after
+                ).misses
+        except Exception as error:  # noqa: BLE001 — parked by now, reported as one line
+            raise SessionError(f"the slave's control loop failed: {type(error).__name__}: {error}") from error
     wall = time.monotonic() - start
-    signals = recorder.series()
+    signals = slave.signals()
     cycles = signals["cycle_us"][:, 0] if len(signals["t"]) else np.zeros(1)
     counters = end.counters
     force = controller.force
@@ -427,12 +338,10 @@ def run_slave(
         "backend": backend,
         "link": options.kind,
         "duration_s": wall,
-        "cycles": recorder.count,
+        "cycles": slave.recorder.count,
         "cycle_median_us": float(np.median(cycles)),
         "cycle_p99_us": float(np.percentile(cycles, 99)),
-        "link_median_us": receive.quantile(0.5),
-        "link_p99_us": receive.quantile(0.99),
-        "link_max_us": receive.max if receive.count else math.nan,
+        **link_statistics(signals["link_us"][:, 0]),
         "deadline_misses": misses,
         "packets_received": counters.received,
         "packets_accepted": counters.accepted,
@@ -450,23 +359,11 @@ def run_slave(
         "force_scale": force.force_scale_goal,
         "force_feedback": force.enabled,
         "force_controls": counters.controls,
-        "recorder_forced_flushes": recorder.forced_flushes,
+        "recorder_forced_flushes": slave.recorder.forced_flushes,
     }
     if out_dir is not None:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-        log_metrics = (
-            metrics
-            | {
-                "force_scale": settings.force.scale,
-                "rotation": settings.retarget.rotation_matrix.ravel().tolist(),
-            }
-            | ({"scenario": scenario.to_dict()} if world is not None else {"arm_config": arm_config.source})
-        )
-        write_log(out_dir / "log.mcap", signals, log_metrics)
-        (out_dir / RECORDING).unlink(missing_ok=True)  # log.mcap now holds it
-        layout_path(out_dir / RECORDING).unlink(missing_ok=True)
+        write_outputs(out_dir, signals, metrics, slave.about())
     if dataset is not None:
         log = out_dir / "log.mcap" if out_dir is not None else None
-        metrics["dataset"] = str(append_to_dataset(dataset, signals, cell, log))
+        metrics["dataset"] = str(append_to_dataset(dataset, signals, slave.arm.cell, log))
     return metrics

@@ -1,6 +1,7 @@
 """``teleop replay LOG --to mujoco|hebi``: a recorded run's joint references, played on an arm.
 
-Four phases, one paced loop at the backend's period:
+Four phases, one loop at the backend's period, on the package's loop driver
+(:func:`~wbc.timing.loop.run_loop`: paced, or unpaced on a simulated arm):
 
 1. **Ease-in.** A :class:`~wbc.control.smoothing.ReferenceSmoother` with reduced limits (``ease_scale``
    of the arm's velocity, acceleration and jerk), seeded from the *measured* state, moves the
@@ -15,12 +16,12 @@ Four phases, one paced loop at the backend's period:
    to rest within the acceleration and jerk limits.
 4. **Hold**, ``hold_s`` at the rest pose (PD + gravity compensation), then **release**: the backend is
    closed (MuJoCo: zero torque; HEBI: no more commands, the modules go limp after their command
-   lifetime).
+   lifetime). Phases 3 and 4 are a parked arm's (:class:`~wbc.runtime.park.BrakeAndHold`).
 
 Every phase goes through the torque layer (:class:`~wbc.control.torque.TorqueController`): MuJoCo gets
-its torque; HEBI gets position and velocity set-points plus the feed-forward effort, as
-``TeleopController(position_command=True)`` sends. A log that could make the arm jump is refused
-before anything moves (:func:`load_recording`).
+its torque; HEBI gets position and velocity set-points plus the feed-forward effort, as the controller
+sends (:meth:`~wbc.control.torque.TorqueController.fill_command`). A log that could make the arm jump is
+refused before anything moves (:func:`load_recording`).
 """
 
 from __future__ import annotations
@@ -41,7 +42,8 @@ from wbc.control.smoothing import ReferenceSmoother
 from wbc.control.torque import TorqueController, TorqueSettings
 from wbc.record.log import read_log
 from wbc.runtime.arm_config import ArmConfig, check_measured_start, load_arm_config
-from wbc.timing.pacing import RateKeeper
+from wbc.runtime.park import BrakeAndHold
+from wbc.timing.loop import Schedule, run_loop
 
 #: Default share of the arm's velocity, acceleration and jerk limits the ease-in may use.
 DEFAULT_EASE_SCALE = 0.2
@@ -168,14 +170,16 @@ class _Trace:
     def __init__(self, dof: int, capacity: int) -> None:
         self.widths = [(name, width or dof) for name, width in self.NAMES] + [("tau", dof)]
         self.table = np.empty((capacity, sum(w for _, w in self.widths)))
+        self.unread = np.full(dof, np.nan)  # the measured state of a cycle whose read failed
         self.count = 0
 
-    def add(self, t: float, phase: int, state: ArmState, q, dq, ddq, tau) -> None:
+    def add(self, t: float, phase: int, state: ArmState | None, q, dq, ddq, tau) -> None:
         if self.count == len(self.table):
             self.table = np.vstack([self.table, np.empty_like(self.table)])
         row = self.table[self.count]
         row[0], row[1] = t, phase
-        np.concatenate((state.q, state.dq, q, dq, ddq, tau), out=row[2:])
+        measured = (state.q, state.dq) if state is not None else (self.unread, self.unread)
+        np.concatenate((*measured, q, dq, ddq, tau), out=row[2:])
         self.count += 1
 
     def signals(self) -> dict[str, np.ndarray]:
@@ -184,6 +188,125 @@ class _Trace:
             out[name] = self.table[: self.count, start : start + width].copy()
             start += width
         return out
+
+
+class _Replay:
+    """The four phases of the module docstring as one loop step, ``step(k, now)``, for
+    :func:`~wbc.timing.loop.run_loop`: cycle k's time is k·dt since the start, so a deadline miss
+    delays what follows rather than skipping samples. The braked stop and the hold are
+    :class:`~wbc.runtime.park.BrakeAndHold`'s, as a parked arm's."""
+
+    def __init__(
+        self,
+        recording: Recording,
+        backend: Backend,
+        robot: RobotModel,
+        position_command: bool,
+        advance: Callable[[], object] | None,
+        stop_requested: Callable[[], bool],
+        ease_scale: float,
+        hold_s: float,
+        on_phase: Callable[[int], None] | None,
+        torque: TorqueSettings | None,
+    ) -> None:
+        self.recording = recording
+        self.backend = backend
+        self.position_command = position_command
+        self.advance = advance
+        self.stop_requested = stop_requested
+        self.on_phase = on_phase
+        self.dt = dt = backend.dt
+        self.limits = robot.limits
+        self.hold_cycles = int(round(hold_s / dt))
+        self.torque = TorqueController(robot, torque, dt=dt)
+        self.command = ArmCommand(
+            tau=np.zeros(robot.nq), q=np.full(robot.nq, np.nan), dq=np.full(robot.nq, np.nan)
+        )
+        self.trace = _Trace(robot.nq, int((recording.t[-1] + hold_s + 10.0) / dt) + 1)
+        self.phase = -1
+        state = backend.read()
+        self.ease = ReferenceSmoother(dt, self.limits.scaled(ease_scale, ease_scale, ease_scale))
+        self.ease.reset(state.q, state.dq)
+        self.first_velocity = np.clip(recording.dq[0], -self.ease.limits.velocity, self.ease.limits.velocity)
+        reference = self.ease.reference
+        self.brake_from = (reference.q.copy(), reference.dq.copy(), reference.ddq.copy())
+        self.ease_cycles: int | None = None  # the cycles the ease-in took, once done
+        self.playback_start = 0  # the cycle playback began with
+        self.sample = 0  # the recording's row in force
+        self.played = 0
+        self.stopped_by_request = False
+        self.brake_start = 0
+        self.brake_cycles = 0
+        self.parking: BrakeAndHold | None = None
+
+    def step(self, k: int, now: float) -> bool:
+        """Cycle k (class docstring); True once the hold is over (that call sends nothing)."""
+        if self.parking is None:
+            if not self.stop_requested() and self._play(k):
+                return False
+            self._stop(k)
+        parking = self.parking
+        if parking.done:
+            return True
+        command = parking.next()
+        self._announce(BRAKE if parking.rested <= 1 else HOLD)
+        if parking.rested == 1:
+            self.brake_cycles = k + 1 - self.brake_start
+        reference = parking.reference
+        self._send(k, parking.state, reference.q, reference.dq, reference.ddq, command)
+        return False
+
+    def _play(self, k: int) -> bool:
+        """Ease in or play back in cycle k; False once the recording is over (nothing sent)."""
+        if self.ease_cycles is None:
+            self._announce(EASE_IN)
+            reference = self.ease.update(self.recording.q[0], self.first_velocity)
+            self._cycle(k, reference.q, reference.dq, reference.ddq)
+            self.brake_from = (reference.q.copy(), reference.dq.copy(), reference.ddq.copy())
+            if reference.result == ruckig.Result.Finished:
+                self.ease_cycles = k + 1
+                self.playback_start = k + 1
+            return True
+        recording = self.recording
+        tau = (k - self.playback_start) * self.dt
+        n = len(recording.t)
+        while self.sample + 1 < n and recording.t[self.sample + 1] <= tau + 1e-12:
+            self.sample += 1
+        if tau > recording.t[-1] + 1e-12:
+            return False
+        self._announce(PLAYBACK)
+        i = self.sample
+        self._cycle(k, recording.q[i], recording.dq[i], recording.ddq[i])
+        self.brake_from = (recording.q[i], recording.dq[i], recording.ddq[i])
+        self.played += 1
+        return True
+
+    def _stop(self, k: int) -> None:
+        """Brake at the arm's own limits from the reference state of the last cycle (module docstring)."""
+        self.stopped_by_request = self.stop_requested()
+        brake = ReferenceSmoother(self.dt, self.limits)
+        brake.reset(*self.brake_from)
+        self.brake_start = k
+        self.parking = BrakeAndHold(
+            brake.stop, self.torque, self.position_command, self.backend, self.hold_cycles
+        )
+
+    def _cycle(self, k: int, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> None:
+        state = self.backend.read()
+        command = self.torque.fill_command(self.command, self.position_command, q, dq, ddq, state.q, state.dq)
+        self._send(k, state, q, dq, ddq, command)
+
+    def _send(self, k: int, state: ArmState | None, q, dq, ddq, command: ArmCommand) -> None:
+        self.backend.write(command)
+        self.trace.add(k * self.dt, self.phase, state, q, dq, ddq, command.tau)
+        if self.advance is not None:
+            self.advance()
+
+    def _announce(self, phase: int) -> None:
+        if phase != self.phase:
+            self.phase = phase
+            if self.on_phase is not None:
+                self.on_phase(phase)
 
 
 def replay(
@@ -211,95 +334,36 @@ def replay(
         raise ValueError(f"ease_scale must be in (0, 1], got {ease_scale}")
     if not (math.isfinite(hold_s) and hold_s >= 0):
         raise ValueError(f"hold_s must be ≥ 0 s, got {hold_s}")
-    dt = backend.dt
-    limits = robot.limits
-    torque_layer = TorqueController(robot, torque, dt=dt)
-    command = ArmCommand(tau=np.zeros(robot.nq), q=np.full(robot.nq, np.nan), dq=np.full(robot.nq, np.nan))
-    trace = _Trace(robot.nq, int((recording.t[-1] + hold_s + 10.0) / dt) + 1)
-    pacer = RateKeeper(dt) if paced else None
-    clock = [0.0]
-    announced = [-1]
-
-    def cycle(phase: int, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> ArmState:
-        if on_phase is not None and announced[0] != phase:
-            announced[0] = phase
-            on_phase(phase)
-        state = backend.read()
-        if position_command:
-            command.tau[:] = torque_layer.feedforward_effort(state.q, dq, ddq)
-            command.q[:] = q
-            command.dq[:] = dq
-        else:
-            command.tau[:] = torque_layer.compute(state.q, state.dq, q, dq, ddq)
-        backend.write(command)
-        trace.add(clock[0], phase, state, q, dq, ddq, command.tau)
-        if advance is not None:
-            advance()
-        if pacer is not None:
-            pacer.wait()
-        clock[0] += dt
-        return state
-
-    stopped_by_request = False
-    ease_s = None
-    played = 0
     try:
-        state = backend.read()
-        ease = ReferenceSmoother(dt, limits.scaled(ease_scale, ease_scale, ease_scale))
-        ease.reset(state.q, state.dq)
-        reference = ease.reference
-        first_velocity = np.clip(recording.dq[0], -ease.limits.velocity, ease.limits.velocity)
-        # Ease-in: until the reference arrives at the first pose (ruckig reports Finished).
-        while not stop_requested():
-            reference = ease.update(recording.q[0], first_velocity)
-            cycle(EASE_IN, reference.q, reference.dq, reference.ddq)
-            if reference.result == ruckig.Result.Finished:
-                ease_s = clock[0]
-                break
-        # Playback at the recording's own timing.
-        brake_from = (reference.q.copy(), reference.dq.copy(), reference.ddq.copy())
-        if ease_s is not None:
-            start = clock[0]
-            k, n = 0, len(recording.t)
-            while not stop_requested():
-                tau = clock[0] - start
-                while k + 1 < n and recording.t[k + 1] <= tau + 1e-12:
-                    k += 1
-                if tau > recording.t[-1] + 1e-12:
-                    break
-                cycle(PLAYBACK, recording.q[k], recording.dq[k], recording.ddq[k])
-                brake_from = (recording.q[k], recording.dq[k], recording.ddq[k])
-                played += 1
-        stopped_by_request = stop_requested()
-        # Braked stop at the arm's own limits, from the reference state of the last cycle.
-        brake = ReferenceSmoother(dt, limits)
-        brake.reset(*brake_from)
-        brake_start = clock[0]
-        while True:
-            reference = brake.stop()
-            cycle(BRAKE, reference.q, reference.dq, reference.ddq)
-            if reference.result == ruckig.Result.Finished or not reference.ok:
-                break
-        brake_s = clock[0] - brake_start
-        rest = reference.q.copy()
-        zero = np.zeros(robot.nq)
-        for _ in range(int(round(hold_s / dt))):
-            cycle(HOLD, rest, zero, zero)
+        run = _Replay(
+            recording,
+            backend,
+            robot,
+            position_command,
+            advance,
+            stop_requested,
+            ease_scale,
+            hold_s,
+            on_phase,
+            torque,
+        )
+        loop = run_loop(run.step, run.dt, Schedule.RESTART if paced else Schedule.FREE)
     finally:
         backend.close()
-    signals = trace.signals()
+    signals = run.trace.signals()
     playing = signals["phase"][:, 0] == PLAYBACK
     error = np.abs(signals["q"] - signals["q_ref"])[playing]
+    dt = run.dt
     metrics = {
-        "cycles": trace.count,
-        "ease_in_s": ease_s,
-        "played_cycles": played,
+        "cycles": run.trace.count,
+        "ease_in_s": run.ease_cycles * dt if run.ease_cycles is not None else None,
+        "played_cycles": run.played,
         "recording_cycles": len(recording.t),
-        "stopped_by_signal": stopped_by_request,
-        "brake_s": brake_s,
+        "stopped_by_signal": run.stopped_by_request,
+        "brake_s": run.brake_cycles * dt,
         "max_playback_joint_error_rad": float(error.max()) if error.size else None,
-        "deadline_misses": pacer.misses if pacer is not None else 0,
-        "torque_saturated_cycles": torque_layer.counters.saturated,
+        "deadline_misses": loop.misses,
+        "torque_saturated_cycles": run.torque.counters.saturated,
     }
     return ReplayResult(signals, metrics)
 

@@ -1,7 +1,7 @@
-"""The live view's hook into the running system: what a slave station shows, and the scene around it.
+"""The live view of a running slave: its options (``--live``), the scene around the arm, and opening it.
 
-:func:`open_live` binds a :class:`~wbc.runtime.session.SlaveStation`'s live buffers (the measured
-and reference joints, the tool target and pose, the forces, the timings) to a
+:func:`open_live` hands a slave station's live buffers (:func:`wbc.runtime.slave_station.live_signals`:
+the measured and reference joints, the tool target and pose, the forces, the timings) to a
 :class:`~wbc.record.live.LiveStream`, and describes the scene from the MuJoCo model the simulation
 runs (or would run, for the real arm): each arm link's colour and the table and obstacle geoms, so
 the viewer draws what MuJoCo simulates — not a second description kept in step by hand.
@@ -10,19 +10,16 @@ the viewer draws what MuJoCo simulates — not a second description kept in step
 from __future__ import annotations
 
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
 
 from robots import a2085
+from wbc.control.settings import ControllerSettings
 from wbc.record.live import DEFAULT_RATE_HZ, LOOPBACK, LiveScene, LiveStream, Primitive
-
-if TYPE_CHECKING:
-    from wbc.runtime.session import SlaveStation
 
 _KINDS = {
     int(mujoco.mjtGeom.mjGEOM_BOX): "box",
@@ -81,32 +78,16 @@ def scene_from_model(model: mujoco.MjModel, rotation: np.ndarray, force_scale: f
 
 def open_live(
     options: LiveOptions,
-    station: SlaveStation,
+    signals: Mapping[str, np.ndarray],
+    settings: ControllerSettings,
     model: mujoco.MjModel,
-    contact_force: np.ndarray | None,
     loop_us: Callable[[], float],
     cycles: int | None = None,
 ) -> LiveStream:
-    """Start the live view of ``station`` (its controller's buffers, its backend's state), announce its
-    address and return it; ``contact_force`` is the true contact force buffer (None on real hardware),
-    ``loop_us()`` the previous loop iteration's work (µs), ``cycles`` the run's length if known."""
-    controller = station.controller
-    out = controller.output
-    state = station.state  # the backend refills this same object every cycle
-    signals = {
-        "q": state.q,
-        "q_ref": controller.joint_reference.reference.q,
-        "target_pos": out.target_position,
-        "target_rot": out.target_rotation,
-        "ee_pos": out.tool_position,
-        "contact_force": contact_force if contact_force is not None else np.full(3, np.nan),
-        "wrench_force": out.wrench[:3],
-        "master_force": out.master_force,
-        "engaged": out.flags[0:1],
-        "hold": out.flags[1:2],
-        "cycle_us": out.compute_us,
-    }
-    settings = controller.settings
+    """Start the live view of ``signals`` (every :data:`~wbc.record.live.LIVE_SIGNALS` name but
+    ``loop_us``: live buffers), in the scene of ``model`` with the controller's rotation and force scale,
+    announce its address and return it; ``loop_us()`` is the previous loop iteration's work (µs),
+    ``cycles`` the run's length if known."""
     scene = scene_from_model(model, settings.retarget.rotation_matrix, settings.force.scale)
     stream = LiveStream(
         scene,
