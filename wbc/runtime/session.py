@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -31,13 +32,14 @@ from sim.network import ImpairedLink, NetworkConfig
 from sim.scenario import Scenario
 from sim.touch_sim import SimulatedTouch
 from sim.world import MujocoWorld
+from wbc.control.settings import ControllerSettings
 from wbc.link.udp import UdpLink
 from wbc.record.clearance import SelfClearance
 from wbc.record.metrics import compute_metrics, link_statistics, loop_statistics
 from wbc.record.outputs import append_to_dataset, prepare_outputs, write_outputs
 from wbc.runtime.live_view import LiveOptions
 from wbc.runtime.master_station import MasterJob, MasterProcess, MasterRecord, MasterStation
-from wbc.runtime.slave_station import build_slave, build_twin, controller_settings
+from wbc.runtime.slave_station import Signal, build_slave, build_twin, controller_settings
 from wbc.timing.steal import steal_seconds, steal_since
 from wbc.timing.stop import StopRequest
 
@@ -58,6 +60,104 @@ class SimRun:
     metrics: dict[str, float | int | None]
     signals: dict[str, np.ndarray]
     paths: dict[str, Path] = field(default_factory=dict)
+
+
+class SimulatedOperator:
+    """The master's side of a simulated session: a simulated Touch held by the scenario's scripted
+    operator, its :class:`~wbc.runtime.master_station.MasterStation` in the slave's loop (``fast``: one
+    unpaced loop on the simulated time) or in a process of its own (paced:
+    :class:`~wbc.runtime.master_station.MasterProcess`, as the Touch's servo loop is on the hardware).
+
+    :attr:`signals` join the slave's recording: in the loop, the force the station rendered and its
+    passivity energy; paced, each slave cycle's start (``elapsed``, s after cycle 0's), at which
+    :meth:`master_signals` samples the process's own record once it is stopped."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        settings: ControllerSettings,
+        slave: tuple[str, int],
+        network: NetworkConfig,
+        max_age: float,
+        clock: Callable[[], float],
+        fast: bool,
+        cycles: int,
+    ) -> None:
+        self.clock = clock
+        self.station: MasterStation | None = None
+        self.process: MasterProcess | None = None
+        self.record: MasterRecord | None = None
+        self._job: MasterJob | None = None
+        self._cycle_start = np.zeros(1)
+        #: When cycle 0 begins (:meth:`launch` sets it for a paced run).
+        self.start = clock()
+        if fast:
+            touch = SimulatedTouch(scenario.master.waypoints)
+            end = UdpLink.master_end(slave, clock=clock, max_age=max_age)
+            self.station = station = MasterStation.from_settings(
+                touch, ImpairedLink(end, network), settings, advance=touch.step
+            )
+            self.signals: dict[str, Signal] = {
+                "master_force": station.rendered,
+                "po_energy": lambda: station.passivity.energy,
+            }
+        else:
+            most = 2 * cycles + 1000  # the slave's loop lags the master's clock by its deadline misses
+            waypoints = tuple(scenario.master.waypoints)
+            self._job = MasterJob(waypoints, slave, settings, network, max_age, most)
+            self.signals = {"elapsed": self._cycle_start}
+
+    def launch(self) -> float:
+        """Paced: start the master process, give it cycle 0's time, :data:`START_DELAY_S` from now, and
+        return at :data:`SEED_LEAD_S` before it. Returns cycle 0's time."""
+        if self._job is not None:
+            self.process = MasterProcess(self._job)
+            self.start = self.clock() + START_DELAY_S
+            self.process.start(self.start)
+            while self.clock() < self.start - SEED_LEAD_S:
+                pass
+        return self.start
+
+    def tick(self, now: float) -> None:
+        """The master's cycle in the slave's loop, or (paced) the note of when the slave's began."""
+        if self.station is not None:
+            self.station.tick(now)
+        else:
+            self._cycle_start[0] = now - self.start
+
+    def check(self) -> None:
+        """Raise a master process's failure (cheap: every hundred cycles)."""
+        if self.process is not None:
+            self.process.check()
+
+    def stop(self) -> None:
+        """End a master process and take its record."""
+        if self.process is not None:
+            self.record = self.process.stop()
+
+    def close(self) -> None:
+        if self.station is not None:
+            self.station.device.close()
+            self.station.link.close()
+        if self.process is not None:
+            self.process.close()
+
+    def master_signals(self, signals: dict[str, np.ndarray]) -> None:
+        """Paced: replace ``elapsed`` in the slave's ``signals`` by the master's, as the slave saw them."""
+        elapsed = signals.pop("elapsed", None)
+        if self.record is not None:
+            signals.update(self.record.at(elapsed[:, 0]))
+
+    @property
+    def passivity_activations(self) -> int:
+        if self.record is not None:
+            return self.record.passivity_activations
+        return self.station.passivity.counters.activations
+
+    @property
+    def late_cycles(self) -> int:
+        """Master cycles begun more than a period late (the process's; 0 in the slave's loop)."""
+        return self.record.late_cycles if self.record is not None else 0
 
 
 def run_sim(
@@ -84,97 +184,63 @@ def run_sim(
     robot = robot if robot is not None else load_robot()
     settings = controller_settings(scenario)
     dt = settings.dt
-
     sim_time = np.zeros(1)
     clock = (lambda: float(sim_time[0])) if fast else time.monotonic
     network = scenario.network
     net = NetworkConfig(delay_ms=network.delay_ms, jitter_ms=network.jitter_ms, loss=network.loss)
     max_age = 0.05 + 1e-3 * (network.delay_ms + 3.0 * network.jitter_ms)
-    slave_end = UdpLink.slave_end(clock=clock, max_age=max_age)
     n_cycles = int(round(scenario.duration / dt))
-    master: MasterStation | None = None
-    master_process: MasterProcess | None = None
-    job: MasterJob | None = None
-    cycle_start = np.zeros(1)  # paced: each cycle's start, s after cycle 0's
-    if fast:
-        touch = SimulatedTouch(scenario.master.waypoints)
-        master_end = UdpLink.master_end(slave_end.address, clock=clock, max_age=max_age)
-        master = MasterStation.from_settings(
-            touch, ImpairedLink(master_end, net), settings, advance=touch.step
+    slave_end = UdpLink.slave_end(clock=clock, max_age=max_age)
+    operator = SimulatedOperator(scenario, settings, slave_end.address, net, max_age, clock, fast, n_cycles)
+    try:
+        slave = build_slave(
+            scenario,
+            ImpairedLink(slave_end, net),
+            sim_time,
+            robot=robot,
+            twin=partial(build_twin, viewer=viewer),
+            paced=not fast,
+            out_dir=out_dir,
+            live=live,  # started before the master process: its start-up is then nobody's deadline
+            cycles=n_cycles,
+            signals=operator.signals,
         )
-        extra = {"master_force": master.rendered, "po_energy": lambda: master.passivity.energy}
-    else:  # the master process records its own signals (MasterRecord.at)
-        cycles = 2 * n_cycles + 1000  # the slave's loop lags the master's clock by its deadline misses
-        job = MasterJob(tuple(scenario.master.waypoints), slave_end.address, settings, net, max_age, cycles)
-        extra = {"elapsed": cycle_start}
-    slave = build_slave(
-        scenario,
-        ImpairedLink(slave_end, net),
-        sim_time,
-        robot=robot,
-        twin=partial(build_twin, viewer=viewer),
-        paced=not fast,
-        out_dir=out_dir,
-        live=live,  # started before the master process: its start-up is then nobody's deadline
-        cycles=n_cycles,
-        signals=extra,
-    )
-
+    except BaseException:
+        operator.close()
+        raise
     bar = _progress(n_cycles, progress)
-    steal_before = None  # paced runs: the hypervisor's steal time when the loop starts
-    start = clock()
-    record: MasterRecord | None = None
-    stop = StopRequest().install()
 
     def before(k: int, now: float) -> None:
         sim_time[0] = k * dt
-        if master is not None:
-            master.tick(now)
-        else:
-            cycle_start[0] = now - start
+        operator.tick(now)
 
     def after(k: int, now: float) -> None:
         if k % 100 == 99:
             if bar is not None:
                 bar.update(100)
-            if master_process is not None:
-                master_process.check()
+            operator.check()
 
+    stop = StopRequest().install()
     try:
         with slave:
-            if job is not None:
-                master_process = MasterProcess(job)
-                start = clock() + START_DELAY_S
-                master_process.start(start)
-                while clock() < start - SEED_LEAD_S:
-                    pass
-                slave.station.start()
-                steal_before = steal_seconds()
-                loop = slave.run(cycles=n_cycles, stop=stop, start=start, before=before, after=after)
-            else:
-                slave.station.start()
-                loop = slave.run(cycles=n_cycles, stop=stop, before=before, after=after)
+            start = operator.launch()
+            slave.station.start()
+            steal_before = steal_seconds() if not fast else None  # the hypervisor's, paced
+            loop = slave.run(cycles=n_cycles, stop=stop, start=start, before=before, after=after)
             wall = clock() - start  # the loop's, before the master's hand-over and the clearances
             steal = steal_since(steal_before)
-            if master_process is not None:
-                record = master_process.stop()
+            operator.stop()
             signals = slave.signals()
     finally:
         stop.restore()
         if bar is not None:
             bar.close()
-        if master is not None:
-            master.device.close()
-            master.link.close()
-        if master_process is not None:
-            master_process.close()
+        operator.close()
 
     # After the loop's signal handlers are gone: a second Ctrl-C interrupts what follows.
     world, controller = slave.world, slave.controller
     signals.update(clearances(world, robot, scenario.obstacles, signals["q"]))
-    elapsed = signals.pop("elapsed", None)
-    if record is not None:
-        signals.update(record.at(elapsed[:, 0]))
+    operator.master_signals(signals)
     metrics = compute_metrics(
         signals,
         controller.limits,
@@ -185,15 +251,11 @@ def run_sim(
         link_delay_s=1e-3 * network.delay_ms,
     )
     counters = slave_end.counters
-    if record is not None:
-        activations, master_late = record.passivity_activations, record.late_cycles
-    else:
-        activations, master_late = master.passivity.counters.activations, 0
     metrics.update(
         deadline_misses=loop.misses,
         **(loop_statistics(signals["loop_us"][:, 0], dt) if "loop_us" in signals else {}),
         **link_statistics(signals["link_us"][:, 0]),
-        master_late_cycles=master_late,
+        master_late_cycles=operator.late_cycles,
         paced=not fast,
         wall_time_s=wall if not fast else None,
         steal_s=steal,
@@ -205,7 +267,7 @@ def run_sim(
         ik_fallbacks=controller.counters.ik_fallbacks,
         smoother_errors=controller.counters.reference_errors,
         retarget_rejections=controller.retargeter.counters.rejected,
-        passivity_activations=activations,
+        passivity_activations=operator.passivity_activations,
         min_passivity_energy_j=float(np.min(signals["po_energy"])) if len(signals["t"]) else 0.0,
         recorder_forced_flushes=slave.recorder.forced_flushes,
         stopped_by_signal=stop.signal is not None,
