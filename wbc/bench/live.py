@@ -77,12 +77,13 @@ def _paint_cost_ms(frames: int = 500) -> float:
     (to an .rrd file sink, in this process), median of five batches."""
     import tempfile
 
+    from robots.model import load_robot
     from sim.world import scene_spec
     from wbc.record.live import LiveJob, _Painter
     from wbc.runtime.live_view import scene_from_model
 
     scenario = load_scenario(None)
-    scene = scene_from_model(scene_spec(scenario.obstacles).compile(), np.eye(3), 1.0)
+    scene = scene_from_model(scene_spec(scenario.obstacles).compile(), load_robot(), np.eye(3), 1.0)
     layout, column = {}, 1
     for name, width in LIVE_SIGNALS.items():
         layout[name] = (column, width)

@@ -17,7 +17,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from robots import a2085
+from robots.model import RobotModel
 from wbc.control.settings import ControllerSettings
 from wbc.record.live import DEFAULT_RATE_HZ, LOOPBACK, LiveScene, LiveStream, Primitive
 
@@ -41,9 +41,11 @@ class LiveOptions:
     announce: Callable[[str], None] = lambda url: print(f"live view: open {url}", file=sys.stderr, flush=True)
 
 
-def scene_from_model(model: mujoco.MjModel, rotation: np.ndarray, force_scale: float) -> LiveScene:
-    """The live scene of a compiled :func:`sim.world.scene_spec` model: the URDF's links in their
-    MuJoCo colours, and every world geom but the floor plane (the table and the obstacles)."""
+def scene_from_model(
+    model: mujoco.MjModel, robot: RobotModel, rotation: np.ndarray, force_scale: float
+) -> LiveScene:
+    """The live scene of a compiled :func:`sim.world.scene_spec` model of ``robot``: its URDF's links in
+    their MuJoCo colours, and every world geom but the floor plane (the table and the obstacles)."""
     link_rgba: dict[str, tuple[float, float, float, float]] = {}
     primitives = []
     for g in range(model.ngeom):
@@ -67,8 +69,8 @@ def scene_from_model(model: mujoco.MjModel, rotation: np.ndarray, force_scale: f
             )
         )
     return LiveScene(
-        urdf=a2085.URDF_PATH,
-        joint_names=a2085.JOINT_NAMES,
+        urdf=robot.urdf_path,
+        joint_names=tuple(robot.model.names[1:]),
         link_rgba=link_rgba,
         primitives=tuple(primitives),
         rotation=tuple(float(v) for v in np.asarray(rotation).ravel()),
@@ -79,16 +81,17 @@ def scene_from_model(model: mujoco.MjModel, rotation: np.ndarray, force_scale: f
 def open_live(
     options: LiveOptions,
     signals: Mapping[str, np.ndarray],
+    robot: RobotModel,
     settings: ControllerSettings,
     model: mujoco.MjModel,
     loop_us: Callable[[], float],
     cycles: int | None = None,
 ) -> LiveStream:
     """Start the live view of ``signals`` (every :data:`~wbc.record.live.LIVE_SIGNALS` name but
-    ``loop_us``: live buffers), in the scene of ``model`` with the controller's rotation and force scale,
-    announce its address and return it; ``loop_us()`` is the previous loop iteration's work (µs),
-    ``cycles`` the run's length if known."""
-    scene = scene_from_model(model, settings.retarget.rotation_matrix, settings.force.scale)
+    ``loop_us``: live buffers), ``robot`` in the scene of ``model`` with the controller's rotation and
+    force scale, announce its address and return it; ``loop_us()`` is the previous loop iteration's work
+    (µs), ``cycles`` the run's length if known."""
+    scene = scene_from_model(model, robot, settings.retarget.rotation_matrix, settings.force.scale)
     stream = LiveStream(
         scene,
         signals,

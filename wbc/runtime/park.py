@@ -69,9 +69,9 @@ class BrakeAndHold:
         self.position_command = position_command
         self.backend = backend
         self.hold_cycles = hold_cycles
-        self.command = ArmCommand()
-        dof = len(self.command.tau)
-        self._held = SmoothedReference(np.zeros(dof), np.zeros(dof), np.zeros(dof))
+        n = torque.n
+        self.command = ArmCommand(tau=np.zeros(n), q=np.full(n, np.nan), dq=np.full(n, np.nan))
+        self._held = SmoothedReference(np.zeros(n), np.zeros(n), np.zeros(n))
         #: The reference commanded in the latest cycle, and the arm's state read in it (None: not read).
         self.reference: SmoothedReference = self._held
         self.state: ArmState | None = None

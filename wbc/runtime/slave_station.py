@@ -41,7 +41,7 @@ from wbc.control.controller import Flag, Mode, TeleopController
 from wbc.control.settings import ControllerSettings
 from wbc.link.endpoint import LinkEndpoint
 from wbc.link.packets import SlaveFeedback, Status
-from wbc.record.live import LiveStream
+from wbc.record.live import LiveReport, LiveStream
 from wbc.record.outputs import RECORDING
 from wbc.record.recorder import Recorder
 from wbc.runtime.arm_config import ArmConfig, check_measured_start
@@ -335,7 +335,7 @@ class SlaveLoop:
         self.loop_us = loop_us
         self.stream = stream
         #: What the live view's process reported at its close (None: no live view, or it died).
-        self.live_report = None
+        self.live_report: LiveReport | None = None
         self._stop: StopRequest | None = None
         self._closed = False
 
@@ -479,8 +479,9 @@ def build_slave(
         stream = None
         if live is not None:
             last_work = (lambda: float(loop_us[0])) if loop_us is not None else (lambda: math.nan)
+            shown, controller = live_signals(station, contact), arm.controller
             stream = open_live(
-                live, live_signals(station, contact), arm.controller.settings, arm.scene(), last_work, cycles
+                live, shown, controller.robot, controller.settings, arm.scene(), last_work, cycles
             )
         undo.pop_all()
     return SlaveLoop(arm, station, recorder, t, loop_us, stream)
