@@ -36,7 +36,8 @@ def test_memory_stays_flat_over_a_paced_slave_and_master():
         assert row["growth_kb"] <= 200, row
     assert result["slave_cycles"] > 5000  # it ran, paced (a loaded machine slows it, never speeds it)
     assert result["packets_received"] > 0.9 * result["slave_cycles"] - 4000  # the master streamed
-    assert result["log_mb"] > 1.0 and result["master_log_mb"] > 1.0  # both streamed their logs
+    # Both streamed their logs (compressed: the master's rows, its idle stylus, take ≈ 70 B each).
+    assert result["log_mb"] > 1.0 and result["master_log_mb"] > 0.2
     assert result["master_cycles"] > 5000
 
 
@@ -88,6 +89,7 @@ def test_sigint_ends_a_paced_sim_and_writes_its_outputs(tmp_path):
     assert f"{metrics['duration_s']:.1f} s" in stdout
 
 
+@pytest.mark.slow
 def test_sigint_on_the_fast_sim_writes_its_outputs(tmp_path):
     """The unpaced loop too: SIGINT to the process alone after it has recorded a while."""
     scenario = tmp_path / "long.json"
@@ -102,7 +104,7 @@ def test_sigint_on_the_fast_sim_writes_its_outputs(tmp_path):
     )
     try:
         recording = out / "recording.f64"
-        assert _wait_for(lambda: recording.exists() and recording.stat().st_size > 2_000_000, 120.0)
+        assert _wait_for(lambda: recording.exists() and recording.stat().st_size > 4_000_000, 120.0)
         width = json.loads(layout_path(recording).read_text())["width"]
         on_disk = recording.stat().st_size // (8 * width)  # rows recorded by the time of the signal
         sim.send_signal(signal.SIGINT)
@@ -112,5 +114,5 @@ def test_sigint_on_the_fast_sim_writes_its_outputs(tmp_path):
             sim.kill()
     assert sim.returncode == 0 and "Traceback" not in stderr, stderr
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["stopped_by_signal"] is True and metrics["cycles"] >= on_disk > 1500  # none lost
+    assert metrics["stopped_by_signal"] is True and metrics["cycles"] >= on_disk > 3000  # none lost
     assert len(read_log(out / "log.mcap")[0]["t"]) == metrics["cycles"]
