@@ -33,6 +33,7 @@ from typing import Any
 _EXPORTS = {
     # the controller
     "TeleopController": "wbc.control.controller",
+    "Flag": "wbc.control.controller",
     "ControllerSettings": "wbc.control.settings",
     "RetargetSettings": "wbc.control.settings",
     "IKSettings": "wbc.control.settings",
