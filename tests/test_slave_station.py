@@ -13,13 +13,19 @@ from _scenarios import without_plots
 
 from robots.interfaces import ArmCommand
 from robots.model import load_robot
+from robots.obstacles import Obstacle, as_modelled
+from sim.network import ImpairedLink, NetworkConfig
 from sim.scenario import load_scenario, parse_obstacles
+from sim.touch_sim import SimulatedTouch
 from sim.world import MujocoWorld, StartInsideObstacleError, Table
+from wbc.control.controller import TeleopController
+from wbc.control.settings import ControllerSettings
 from wbc.control.torque import TorqueController
 from wbc.link.udp import UdpLink
 from wbc.record.log import read_log
+from wbc.runtime.master_station import MasterStation
 from wbc.runtime.session import run_sim
-from wbc.runtime.slave_station import build_slave
+from wbc.runtime.slave_station import SlaveStation, build_slave
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "sim" / "scenarios"
 #: The /cycle signals of a fast simulated run, in the log's order: a public interface (README,
@@ -70,6 +76,70 @@ def test_the_logged_arm_is_the_twins_own_response_to_the_logged_torques(pressed)
         contact[k] = world.contact_force()
     np.testing.assert_array_equal(contact, s["contact_force"])
     assert contact.max() > 5.0  # it did press the block
+
+
+def test_the_assembled_run_is_the_pieces_composed_by_hand(pressed):
+    """An independent assembly of the same session from the library's pieces, as ``run_sim`` composed
+    them before there was a builder: the twin, the controller told the modelled obstacles and the table
+    slab, the master station from explicit settings, both over loopback UDP on the simulated clock, one
+    unpaced loop. Every cycle it produces must be the assembled run's, bit for bit: the builder wires
+    the same session (settings, cell, clock, order of the cycle), it adds nothing and drops nothing."""
+    scenario, run, _ = pressed
+    s = run.signals
+    settings = ControllerSettings().with_overrides(scenario.controller, retarget=scenario.retarget.given())
+    dt, table = settings.dt, Table()
+    world = MujocoWorld(scenario.obstacles, control_dt=dt, table=table, kit=scenario.robot.kit())
+    world.reset(np.array(scenario.robot.q0))
+    world.check_start()
+    slab = Obstacle(
+        "table", "box", np.array([table.center_x, table.center_y, -0.01]),
+        np.array([table.size_x, table.size_y, 0.02]),
+    )  # fmt: skip
+    arm = load_robot().carrying(scenario.robot.declared_payload)
+    controller = TeleopController(arm, settings, (*as_modelled(scenario.obstacles), slab))
+    now = np.zeros(1)
+    clock, net = (lambda: float(now[0])), NetworkConfig()
+    slave_end = UdpLink.slave_end(clock=clock, max_age=0.05)
+    touch = SimulatedTouch(scenario.master.waypoints)
+    master = MasterStation(
+        touch,
+        ImpairedLink(UdpLink.master_end(slave_end.address, clock=clock, max_age=0.05), net),
+        dt,
+        settings.force.passivity,
+        advance=touch.step,
+        damping=settings.master.damping,
+        surface_stiffness=settings.master.surface_stiffness,
+        surface_damping=settings.master.surface_damping,
+    )
+    station = SlaveStation(controller, world, ImpairedLink(slave_end, net), advance=world.step)
+    # The builder reads the arm once more, to bind the recorder to its state buffer; the kit's effort
+    # sensor draws its noise on every read, so the reads before cycle 0 are part of the run.
+    world.read()
+    station.start()
+    n = len(s["t"])
+    assert n == round(scenario.duration / dt)
+    own = {name: np.empty((n, s[name].shape[1])) for name in ("q", "q_ref", "tau", "ee_pos", "master_force")}
+    own["contact_force"], flags = np.empty((n, 3)), np.empty((n, 6))
+    try:
+        for k in range(n):
+            now[0] = k * dt
+            master.tick(now[0])
+            station.tick(now[0])
+            out = controller.output
+            for name, value in (("q", station.state.q), ("q_ref", controller.joint_reference.reference.q),
+                                ("tau", out.command.tau), ("ee_pos", out.tool_position),
+                                ("master_force", master.rendered)):  # fmt: skip
+                own[name][k] = value
+            own["contact_force"][k] = world.contact_force()
+            flags[k] = out.flags
+    finally:
+        master.link.close()
+        station.link.close()
+    for name, value in own.items():
+        np.testing.assert_array_equal(value, s[name], err_msg=name)
+    logged = np.hstack([s[name] for name in ("engaged", "hold", "ik_ok", "governed", "touching")])
+    np.testing.assert_array_equal(flags[:, [0, 1, 2, 4, 5]], logged)
+    assert s["touching"].any() and s["engaged"].any()  # the run did engage and press
 
 
 class _Link:
