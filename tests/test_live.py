@@ -159,7 +159,8 @@ def test_forces_and_errors_are_those_of_the_run(live_run):
 @pytest.mark.slow
 def test_teleop_slave_live_streams_the_arm_it_serves(tmp_path):
     """``teleop slave --live`` (run_slave): with no master the arm holds where it starts, and the
-    stream shows it there, one frame every 20 loop cycles; a slave has no true contact force to show."""
+    stream shows it there, one frame every 20 loop cycles; its twin's true contact force, as the run
+    records it (the arm touches nothing there: zero), and each loop iteration's work."""
     from wbc.runtime.remote import run_slave
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
@@ -189,7 +190,8 @@ def test_teleop_slave_live_streams_the_arm_it_serves(tmp_path):
         np.testing.assert_allclose(
             pin.Quaternion(w, x, y, z).toRotationMatrix(), expected.rotation, atol=2e-3
         )
-    assert all(np.isnan(forces[0]) for forces in entities["/plots/force"]["Scalars:scalars"])
+    assert all(forces[0] == 0.0 for forces in entities["/plots/force"]["Scalars:scalars"])
+    assert all(np.isfinite(timing[1]) for timing in entities["/plots/timing"]["Scalars:scalars"])
 
 
 def test_without_rerun_the_command_says_so_in_one_line(teleop, tmp_path):

@@ -152,13 +152,18 @@ class _Link:
 
 
 def test_the_builder_closes_its_link_when_the_arm_cannot_be_set_up():
-    """A twin whose start lies inside an obstacle is refused; the link handed over is closed, not leaked."""
+    """A twin whose start lies inside an obstacle is refused; the link handed over is closed, not leaked,
+    and a link to be opened once the arm is ready is not opened at all."""
     inside = {"name": "block", "type": "box", "pos": [0.3, 0.0, 0.3], "size": [0.4, 0.4, 0.4]}
     scenario = dataclasses.replace(load_scenario(None), obstacles=parse_obstacles([inside]))
     link = _Link()
     with pytest.raises(StartInsideObstacleError):
         build_slave(scenario, link, np.zeros(1))
     assert link.closed
+    opened: list[_Link] = []  # handed an opener instead (teleop slave), it never opens the link
+    with pytest.raises(StartInsideObstacleError):
+        build_slave(scenario, lambda: opened.append(_Link()) or opened[-1], np.zeros(1))
+    assert not opened
 
 
 def test_one_dispatch_sends_each_backend_what_it_closes_its_loops_on():

@@ -293,9 +293,9 @@ def run_slave(
     else:
         raise ValueError(f"unknown backend {backend!r}; use 'mujoco' or 'hebi'")
     options = link if link is not None else LinkOptions("udp", listen, remote=remote)
-    end = open_link(options, False, key)
     elapsed = np.zeros(1)
-    slave = build_slave(cell, end, elapsed, out_dir=out_dir, live=live)
+    slave = build_slave(cell, lambda: open_link(options, False, key), elapsed, out_dir=out_dir, live=live)
+    end = slave.station.link
     controller = slave.controller
     refusals = HelloRefusals(end, _say)
     travel = [0.0]

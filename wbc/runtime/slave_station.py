@@ -53,6 +53,8 @@ from wbc.timing.stop import StopRequest
 
 #: The slave's end of the link: UDP or Zenoh, or either behind a simulated network's impairments.
 SlaveLink = LinkEndpoint | ImpairedLink
+#: Opens the slave's end of the link, once the arm is ready (:func:`build_slave`).
+LinkOpener = Callable[[], SlaveLink]
 #: A recorded signal: a live buffer, or a getter for a scalar.
 Signal = np.ndarray | Callable[[], float]
 #: How a scenario's twin is built: (scenario, control period, table) → the world, reset at its start.
@@ -438,7 +440,7 @@ class SlaveLoop:
 
 def build_slave(
     cell: Scenario | ArmConfig,
-    link: SlaveLink,
+    link: SlaveLink | LinkOpener,
     t: np.ndarray,
     *,
     robot: RobotModel | None = None,
@@ -450,7 +452,9 @@ def build_slave(
     signals: Mapping[str, Signal] | None = None,
 ) -> SlaveLoop:
     """The slave of ``cell`` on ``link``, ready to run (module docstring); it owns ``link`` from here on,
-    and closes it (and the arm) if any of its set-up fails.
+    and closes it (and the arm) if any of its set-up fails. ``link`` may be a function that opens it
+    (:data:`LinkOpener`): it is then called once the arm is ready, so that a master's first packets do
+    not wait in a socket nobody reads while the arm is set up, to be refused as stale (``teleop slave``).
 
     ``t`` is the run's clock signal, a buffer the caller refills each cycle (``SlaveLoop.run``'s
     ``before``). ``robot`` is the arm's model (default the A-2085-06), ``twin`` how a scenario's world is
@@ -459,10 +463,15 @@ def build_slave(
     opens the live view (``cycles``: the run's length if known). ``signals`` are recorded after the
     station's (:func:`station_signals`): a master station's when it shares the loop, say."""
     robot = robot if robot is not None else load_robot()
+    opener = link if callable(link) else None
     with ExitStack() as undo:
-        undo.callback(link.close)
+        if opener is None:
+            undo.callback(link.close)
         arm = open_arm(cell, robot, twin)
         undo.callback(arm.backend.close)
+        if opener is not None:
+            link = opener()
+            undo.callback(link.close)
         station = SlaveStation(arm.controller, arm.backend, link, advance=arm.advance)
         recorder = Recorder(out_dir / RECORDING if out_dir is not None else None)
         contact = arm.world.contact_wrench()[:3] if arm.world is not None else None
