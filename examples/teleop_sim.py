@@ -23,9 +23,11 @@ scenario = load_scenario(None)  # the packaged default: reach, trace, press, re-
 settings = controller_settings(scenario)
 
 # The link: two UDP sockets on loopback; the ends open a session (a handshake inside their polls), and
-# the slave then answers the master of its session only.
-slave_end = UdpLink.slave_end()
-master_end = UdpLink.master_end(slave_end.address)
+# the slave then answers the master of its session only. Both stamp and age packets on the loop's own
+# clock ``t``, the simulated time, as every part of an unpaced run must.
+t = np.zeros(1)
+slave_end = UdpLink.slave_end(clock=lambda: float(t[0]))
+master_end = UdpLink.master_end(slave_end.address, clock=lambda: float(t[0]))
 
 # The master: the operator's simulated Touch and its station, as the settings tree has it (passivity,
 # damping, the rendered surface).
@@ -34,7 +36,6 @@ master = MasterStation.from_settings(touch, master_end, settings, advance=touch.
 
 # The slave: the scenario's MuJoCo arm on its table, the controller that avoids the table and the
 # obstacles it is told of, and the recording of every cycle; ``t`` is the clock the recording keeps.
-t = np.zeros(1)
 slave = build_slave(scenario, slave_end, t, robot=load_robot("a2085"), paced=False)
 
 

@@ -89,10 +89,17 @@ def test_every_example_compiles_and_imports_only_what_wbc_exports(script) -> Non
 
 @pytest.mark.slow
 def test_teleop_sim_assembles_and_runs_a_session(runs) -> None:
+    """The example's own loop around the assembled slave is ``teleop sim --fast``'s session: the same
+    cycles, engagements and peak contact force."""
+    from sim.scenario import load_scenario
+    from wbc.runtime.session import run_sim
+
     (done,) = runs
     assert done.returncode == 0, done.stderr
     assert "18000 cycles, 2 engagements" in done.stdout
     assert "0 rejected" in done.stdout
+    metrics = run_sim(load_scenario(None), fast=True, progress=False).metrics
+    assert f"peak contact force {metrics['max_contact_force_n']:.1f} N" in done.stdout
 
 
 def test_custom_task_keeps_the_tool_vertical(runs) -> None:
