@@ -1,4 +1,4 @@
-"""The live view (wbc/record/live.py, wbc/runtime/live.py): what the stream carries, read back from the
+"""The live view (wbc/record/live.py, wbc/runtime/live_view.py): what the stream carries, read back from the
 .rrd the live process writes beside its gRPC server, and what a person sees: headless Chromium opens
 the address ``teleop sim --live`` prints, and the screenshot must show the arm.
 
@@ -35,7 +35,7 @@ from robots import a2085  # noqa: E402
 from robots.model import load_robot  # noqa: E402
 from sim.scenario import Scenario, load_scenario  # noqa: E402
 from wbc.record.live import LIVE_SIGNALS, LiveScene, LiveStream  # noqa: E402
-from wbc.runtime.live import LiveOptions  # noqa: E402
+from wbc.runtime.live_view import LiveOptions  # noqa: E402
 from wbc.runtime.session import run_sim  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -159,7 +159,8 @@ def test_forces_and_errors_are_those_of_the_run(live_run):
 @pytest.mark.slow
 def test_teleop_slave_live_streams_the_arm_it_serves(tmp_path):
     """``teleop slave --live`` (run_slave): with no master the arm holds where it starts, and the
-    stream shows it there, one frame every 20 loop cycles; a slave has no true contact force to show."""
+    stream shows it there, one frame every 20 loop cycles; its twin's true contact force, as the run
+    records it (the arm touches nothing there: zero), and each loop iteration's work."""
     from wbc.runtime.remote import run_slave
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
@@ -189,7 +190,8 @@ def test_teleop_slave_live_streams_the_arm_it_serves(tmp_path):
         np.testing.assert_allclose(
             pin.Quaternion(w, x, y, z).toRotationMatrix(), expected.rotation, atol=2e-3
         )
-    assert all(np.isnan(forces[0]) for forces in entities["/plots/force"]["Scalars:scalars"])
+    assert all(forces[0] == 0.0 for forces in entities["/plots/force"]["Scalars:scalars"])
+    assert all(np.isfinite(timing[1]) for timing in entities["/plots/timing"]["Scalars:scalars"])
 
 
 def test_without_rerun_the_command_says_so_in_one_line(teleop, tmp_path):
