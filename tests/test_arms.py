@@ -268,7 +268,7 @@ def test_a_seven_dof_arm_holds_its_elbow_with_the_posture():
 def test_per_joint_settings_are_checked_against_the_scenarios_arm():
     from robots.errors import ConfigurationError
     from sim.scenario import Scenario
-    from wbc.runtime.session import controller_settings
+    from wbc.runtime.slave_station import controller_settings
 
     with pytest.raises(
         ConfigurationError, match=r"^controller\.torque\.kp has 2 values, the arm has 6 joints$"

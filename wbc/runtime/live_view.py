@@ -1,7 +1,7 @@
-"""The live view's hook into the running system: what a slave station shows, and the scene around it.
+"""The live view of a running slave: its options (``--live``), the scene around the arm, and opening it.
 
-:func:`open_live` binds a :class:`~wbc.runtime.session.SlaveStation`'s live buffers (the measured
-and reference joints, the tool target and pose, the forces, the timings) to a
+:func:`open_live` hands a slave station's live buffers (:func:`wbc.runtime.slave_station.live_signals`:
+the measured and reference joints, the tool target and pose, the forces, the timings) to a
 :class:`~wbc.record.live.LiveStream`, and describes the scene from the MuJoCo model the simulation
 runs (or would run, for the real arm): each arm link's colour and the table and obstacle geoms, so
 the viewer draws what MuJoCo simulates — not a second description kept in step by hand.
@@ -13,19 +13,16 @@ import dataclasses
 import sys
 import tempfile
 import xml.etree.ElementTree as ET
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
 
-from robots.model import RobotModel, load_robot
+from robots.model import RobotModel
+from wbc.control.settings import ControllerSettings
 from wbc.record.live import DEFAULT_RATE_HZ, LOOPBACK, LiveScene, LiveStream, Primitive
-
-if TYPE_CHECKING:
-    from wbc.runtime.session import SlaveStation
 
 _KINDS = {
     int(mujoco.mjtGeom.mjGEOM_BOX): "box",
@@ -77,16 +74,15 @@ def live_urdf(robot: RobotModel, folder: Path) -> Path:
 
 def scene_from_model(
     model: mujoco.MjModel,
+    robot: RobotModel,
     rotation: np.ndarray,
     force_scale: float,
-    robot: RobotModel | None = None,
     urdf: Path | None = None,
 ) -> LiveScene:
-    """The live scene of a compiled :func:`sim.world.scene_spec` model of ``robot`` (default the
-    A-2085-06), whose viewer URDF is ``urdf`` (default its committed one): the URDF's links in their
-    MuJoCo colours, every world geom but the floor plane (the table and the obstacles), and the objects'
-    shapes (bodies ``object/<name>``, in the order of their poses)."""
-    robot = robot if robot is not None else load_robot()
+    """The live scene of a compiled :func:`sim.world.scene_spec` model of ``robot``, whose viewer URDF is
+    ``urdf`` (default its committed one): the URDF's links in their MuJoCo colours, every world geom but
+    the floor plane (the table and the obstacles), and the objects' shapes (bodies ``object/<name>``, in
+    the order of their poses)."""
     link_rgba: dict[str, tuple[float, float, float, float]] = {}
     primitives, objects = [], []
     for g in range(model.ngeom):
@@ -105,7 +101,7 @@ def scene_from_model(
                 primitives.append(primitive)
     return LiveScene(
         urdf=urdf if urdf is not None else robot.urdf_path,
-        joint_names=robot.arm.joint_names,
+        joint_names=robot.arm.joint_names if robot.arm is not None else tuple(robot.model.names[1:]),
         link_rgba=link_rgba,
         primitives=tuple(primitives),
         objects=tuple(objects),
@@ -116,40 +112,20 @@ def scene_from_model(
 
 def open_live(
     options: LiveOptions,
-    station: SlaveStation,
+    signals: Mapping[str, np.ndarray],
+    robot: RobotModel,
+    settings: ControllerSettings,
     model: mujoco.MjModel,
-    contact_force: np.ndarray | None,
     loop_us: Callable[[], float],
     cycles: int | None = None,
 ) -> LiveStream:
-    """Start the live view of ``station`` (its controller's buffers, its backend's state), announce its
-    address and return it; ``contact_force`` is the true contact force buffer (None on real hardware),
-    ``loop_us()`` the previous loop iteration's work (µs), ``cycles`` the run's length if known."""
-    controller = station.controller
-    out = controller.output
-    state = station.state  # the backend refills this same object every cycle
-    backend = station.backend
-    objects = getattr(backend, "object_pos", None)
-    signals = {
-        "q": state.q,
-        "q_ref": controller.joint_reference.reference.q,
-        "target_pos": out.target_position,
-        "target_rot": out.target_rotation,
-        "ee_pos": out.tool_position,
-        "contact_force": contact_force if contact_force is not None else np.full(3, np.nan),
-        "wrench_force": out.wrench[:3],
-        "master_force": out.master_force,
-        "engaged": out.flags[0:1],
-        "hold": out.flags[1:2],
-        "cycle_us": out.compute_us,
-    }
-    if objects is not None and len(objects):
-        signals["objects_pos"], signals["objects_rot"] = backend.object_pos, backend.object_rot
-    settings = controller.settings
-    robot = controller.robot
+    """Start the live view of ``signals`` (every :data:`~wbc.record.live.LIVE_SIGNALS` name but
+    ``loop_us``: live buffers), ``robot`` in the scene of ``model`` with the controller's rotation and
+    force scale, announce its address and return it; ``loop_us()`` is the previous loop iteration's work
+    (µs), ``cycles`` the run's length if known."""
     with tempfile.TemporaryDirectory(prefix="wbc-live-") as folder:  # read by the viewer before it is ready
         urdf = live_urdf(robot, Path(folder)) if robot.arm is not None else None
-        scene = scene_from_model(model, settings.retarget.rotation_matrix, settings.force.scale, robot, urdf)
+        scene = scene_from_model(model, robot, settings.retarget.rotation_matrix, settings.force.scale, urdf)
         stream = LiveStream(
             scene,
             signals,
