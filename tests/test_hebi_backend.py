@@ -306,3 +306,63 @@ def test_missing_hebi_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "hebi", None)  # makes `import hebi` raise ImportError
     with pytest.raises(ImportError, match=r"pip install wbc-teleop\[hebi\]"):
         import_hebi()
+
+
+def test_a_gripper_module_is_driven_like_hebi_arms_gripper_and_lapses_with_the_arm():
+    """The command's gripper entry g becomes the gripper module's effort g·close + (1 − g)·open (as
+    ``hebi.arm.Gripper``), clamped to [0, 1]; NaN sends it nothing, and its group takes the arm's
+    command lifetime (the imitation group echoes each command as its feedback)."""
+    spool = imitation_group(1)
+    backend = HebiBackend(
+        imitation_group(),
+        feedback_hz=500.0,
+        command_lifetime_ms=80,
+        gripper_group=spool,
+        gripper_efforts=(-5.0, 1.0),
+    )
+    try:
+        assert spool.command_lifetime == 80
+        command = _command(np.zeros(6), np.zeros(6), np.zeros(6))
+
+        def effort_after(g: float) -> float:
+            command.gripper[0] = g
+            backend.write(command)
+            deadline = time.monotonic() + 2.0
+            while time.monotonic() < deadline:
+                feedback = spool.get_next_feedback(timeout_ms=100)
+                if feedback is not None and not np.isnan(feedback.effort[0]):
+                    return float(feedback.effort[0])
+            raise AssertionError("the gripper module reported no effort")
+
+        assert effort_after(1.0) == pytest.approx(-5.0, abs=F32)
+        assert effort_after(0.25) == pytest.approx(0.25 * -5.0 + 0.75 * 1.0, abs=F32)
+        assert effort_after(7.0) == pytest.approx(-5.0, abs=F32)  # clamped: never past closed
+        assert effort_after(-1.0) == pytest.approx(1.0, abs=F32)
+        sent = backend.gripper.state
+        command.gripper[0] = np.nan
+        backend.write(command)
+        assert backend.gripper.state == sent  # NaN: no gripper command
+        assert np.isnan(backend.read().gripper[0])  # its opening is not measured
+    finally:
+        backend.close()
+
+
+def test_an_arm_config_with_a_gripper_drives_the_gripper_arm(tmp_path):
+    """``hebi.gripper`` names the gripper module: the arm becomes the A-2085-06G, and its efforts reach
+    ``HebiBackend.connect``; a bad effort is one line naming the field."""
+    from robots.errors import ConfigurationError
+    from wbc.runtime.arm_config import load_arm_config
+
+    path = tmp_path / "cell.json"
+    path.write_text('{"hebi": {"gripper": "gripperSpool", "gripper_close_effort": -3.0}}')
+    config = load_arm_config(path)
+    assert config.robot_model == "a2085_gripper" and load_arm_config().robot_model == "a2085"
+    options = config.connect_options()
+    assert (options["gripper"], options["gripper_close_effort"], options["gripper_open_effort"]) == (
+        "gripperSpool",
+        -3.0,
+        1.0,
+    )
+    path.write_text('{"hebi": {"gripper": "gripperSpool", "gripper_open_effort": "wide"}}')
+    with pytest.raises(ConfigurationError, match="hebi.gripper_open_effort"):
+        load_arm_config(path)

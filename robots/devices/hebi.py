@@ -22,6 +22,12 @@ that was never measured is never served. The modules
 drop any command older than ``command_lifetime_ms`` (they go limp), so a dead loop cannot leave the
 arm driven.
 
+A gripper (the A-2085-06G's, or any one-module gripper of the same family) is driven the way
+``hebi.arm.Gripper`` drives it: the command's ``gripper`` entry g (0 open to 1 closed) becomes the
+module's effort g·close + (1 − g)·open, sent each cycle that gives one (NaN: none), so that it too
+lapses after the command lifetime. Its opening is not measured (``ArmState.gripper`` stays NaN): the
+spool's angle maps to finger travel only through the gripper's own calibration.
+
 hebi-py is imported lazily: the package works without the ``hebi`` extra, and using this module
 without it raises an ImportError naming ``pip install wbc-teleop[hebi]``.
 """
@@ -56,6 +62,9 @@ FIRST_FEEDBACK_POLL_S = 5e-4
 #: Default discovery time before the group request (s), and how long that request waits (ms).
 DEFAULT_LOOKUP_WAIT_S = 2.0
 DEFAULT_TIMEOUT_MS = 500
+#: The gripper spool's efforts (N·m) closed and open: HEBI's arm examples' values for its gripper.
+GRIPPER_CLOSE_EFFORT = -5.0
+GRIPPER_OPEN_EFFORT = 1.0
 
 
 class HebiUnavailableError(DeviceUnavailableError):
@@ -111,7 +120,11 @@ class HebiBackend:
         command_lifetime_ms: int = DEFAULT_COMMAND_LIFETIME_MS,
         feedback_timeout_s: float = DEFAULT_FEEDBACK_TIMEOUT_S,
         clock: Callable[[], float] = time.monotonic,
+        gripper_group: Any = None,
+        gripper_efforts: tuple[float, float] = (GRIPPER_CLOSE_EFFORT, GRIPPER_OPEN_EFFORT),
     ) -> None:
+        """``gripper_group``: the gripper's own one-module group (None: the arm has none), closed and
+        opened with ``gripper_efforts`` (N·m; module docstring)."""
         hebi = import_hebi()
         if group is None:
             raise ValueError("HebiBackend needs a hebi Group, got None")
@@ -141,6 +154,12 @@ class HebiBackend:
         self._lookup: Any = None  # set by connect(): discovery stays alive as long as the group
         self._closed = False
         self.counters = HebiCounters()
+        self._gripper_group = gripper_group
+        #: The gripper, driven as ``hebi.arm`` drives one (None: the arm has none).
+        self.gripper = None
+        if gripper_group is not None:
+            gripper_group.command_lifetime = command_lifetime_ms
+            self.gripper = hebi.arm.Gripper(gripper_group, *gripper_efforts)
 
     @classmethod
     def connect(
@@ -153,8 +172,12 @@ class HebiBackend:
         command_lifetime_ms: int = DEFAULT_COMMAND_LIFETIME_MS,
         gains_file: str | Path | None = None,
         feedback_timeout_s: float = DEFAULT_FEEDBACK_TIMEOUT_S,
+        gripper: str | None = None,
+        gripper_close_effort: float = GRIPPER_CLOSE_EFFORT,
+        gripper_open_effort: float = GRIPPER_OPEN_EFFORT,
     ) -> HebiBackend:
-        """Find the arm by family and module names and stream to it.
+        """Find the arm by family and module names and stream to it; with ``gripper`` (a module name in
+        the same family) its gripper too, closed and opened with the two efforts (module docstring).
 
         Starts a ``hebi.Lookup`` (broadcast discovery), lets it run for ``lookup_wait_s``, then asks
         for the group with ``get_group_from_names([family], names, timeout_ms)``. If ``gains_file``
@@ -165,7 +188,15 @@ class HebiBackend:
         were visible) when no such group answers.
         """
         hebi = import_hebi()
-        check_options(family=family, names=names, lookup_wait_s=lookup_wait_s, timeout_ms=timeout_ms)
+        check_options(
+            family=family,
+            names=names,
+            lookup_wait_s=lookup_wait_s,
+            timeout_ms=timeout_ms,
+            gripper=gripper,
+            gripper_close_effort=gripper_close_effort,
+            gripper_open_effort=gripper_open_effort,
+        )
         names = list(names)
         lookup = hebi.Lookup()
         time.sleep(lookup_wait_s)
@@ -188,11 +219,20 @@ class HebiBackend:
             raise HebiUnavailableError(
                 f"the HEBI group {family!r} {names} was found but sent no feedback within {timeout_ms} ms"
             )
+        spool = None
+        if gripper is not None:
+            spool = lookup.get_group_from_names([family], [gripper], timeout_ms=timeout_ms)
+            if spool is None:
+                raise HebiUnavailableError(
+                    f"no HEBI gripper module {family!r}/{gripper!r} answered within {timeout_ms} ms"
+                )
         backend = cls(
             group,
             feedback_hz=feedback_hz,
             command_lifetime_ms=command_lifetime_ms,
             feedback_timeout_s=feedback_timeout_s,
+            gripper_group=spool,
+            gripper_efforts=(gripper_close_effort, gripper_open_effort),
         )
         backend._lookup = lookup
         if gains_file is not None:
@@ -260,9 +300,9 @@ class HebiBackend:
         return self._clock()
 
     def write(self, command: ArmCommand) -> None:
-        """Send position = q, velocity = dq, effort = tau (NaN = no set-point); nothing is sent if
-        a field has the wrong shape or holds ±inf (ValueError naming it). A send the network
-        refuses is counted in ``counters.send_failures``."""
+        """Send position = q, velocity = dq, effort = tau (NaN = no set-point), and the gripper's command
+        to a gripper (module docstring); nothing is sent if a field has the wrong shape or holds ±inf
+        (ValueError naming it). A send the network refuses is counted in ``counters.send_failures``."""
         self._check_open()
         for name in ("q", "dq", "tau"):
             value = getattr(command, name)
@@ -277,6 +317,11 @@ class HebiBackend:
         cmd.effort = command.tau
         if not self._group.send_command(cmd):
             self.counters.send_failures += 1
+        closing = float(command.gripper[0])
+        if self.gripper is not None and math.isfinite(closing):
+            self.gripper.update(min(max(closing, 0.0), 1.0))
+            if not self.gripper.send():
+                self.counters.send_failures += 1
 
     def load_gains(self, path: str | Path = GAINS_FILE, timeout_ms: int = 500) -> Any:
         """Read a HEBI gains XML file (``GroupCommand.read_gains``) and send it with acknowledgement.
@@ -316,6 +361,8 @@ class HebiBackend:
             return
         self._closed = True
         self._group.feedback_frequency = 0.0
+        if self._gripper_group is not None:
+            self._gripper_group.feedback_frequency = 0.0
 
     def _check_open(self) -> None:
         if self._closed:
@@ -342,6 +389,9 @@ _OPTIONS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "feedback_hz": (lambda v: _is_number(v) and v > 0, "> 0 (Hz, finite)"),
     "command_lifetime_ms": (lambda v: _is_int(v) and v >= 0, "an int ≥ 0 (ms; 0 = forever)"),
     "feedback_timeout_s": (lambda v: _is_number(v) and v > 0, "> 0 (s, finite)"),
+    "gripper": (lambda v: v is None or (isinstance(v, str) and bool(v)), "a module name or null"),
+    "gripper_close_effort": (_is_number, "a finite effort (N·m)"),
+    "gripper_open_effort": (_is_number, "a finite effort (N·m)"),
 }
 
 

@@ -7,7 +7,9 @@ controller settings for this arm. One JSON file, after ``hebi.arm``'s single con
               "gains": "packaged",             # the kit's gains file; a path (relative to this file);
                                                # or null: leave the modules' gains as they are
               "lookup_wait_s": 2.0, "timeout_ms": 500,           # discovery, then the group request
-              "feedback_hz": 1000.0, "command_lifetime_ms": 100, "feedback_timeout_s": 0.25},
+              "feedback_hz": 1000.0, "command_lifetime_ms": 100, "feedback_timeout_s": 0.25,
+              "gripper": null,                 # or the gripper module's name: the A-2085-06G
+              "gripper_close_effort": -5.0, "gripper_open_effort": 1.0},          # N·m (hebi.arm)
      "workspace": {"min": [0.10, -0.60, 0.02], "max": [0.80, 0.60, 0.70]},   # m, robot base frame
      "obstacles": [{"name": "table", "type": "box", "pos": [0.3, 0.0, -0.01],
                     "size": [1.2, 1.0, 0.02]}],               # the scenario format, real cell
@@ -44,15 +46,20 @@ from robots.devices.hebi import (
     DEFAULT_LOOKUP_WAIT_S,
     DEFAULT_TIMEOUT_MS,
     GAINS_FILE,
+    GRIPPER_CLOSE_EFFORT,
+    GRIPPER_OPEN_EFFORT,
     check_options,
 )
 from robots.errors import ConfigurationError
+from robots.model import DEFAULT_ROBOT
 from robots.obstacles import Obstacle
 from robots.payload import Payload
 from sim.scenario import MAX_PAYLOAD_KG, MAX_PAYLOAD_OFFSET_M, parse_obstacles
 from sim.world import MujocoWorld
 from wbc.control.settings import ControllerSettings, apply_overrides
 
+#: The arm with the gripper (the A-2085-06G), whose model a config with a ``hebi.gripper`` drives.
+GRIPPER_MODEL = "a2085_gripper"
 #: The packaged config (the A-2085-06 kit on its table).
 PACKAGED = "a2085_arm.json"
 BLOCKS = ("hebi", "workspace", "obstacles", "payload", "controller")
@@ -61,7 +68,9 @@ BLOCKS = ("hebi", "workspace", "obstacles", "payload", "controller")
 @dataclass(frozen=True)
 class HebiSettings:
     """How to find and drive the modules (:meth:`robots.devices.hebi.HebiBackend.connect`).
-    ``gains``: "packaged" (the kit's file), a path, or None (the modules keep theirs)."""
+    ``gains``: "packaged" (the kit's file), a path, or None (the modules keep theirs). ``gripper``: the
+    gripper module's name in the family (None: no gripper; with one, the arm is the A-2085-06G,
+    ``a2085_gripper``), closed and opened with its two efforts (N·m)."""
 
     family: str = FAMILY
     names: tuple[str, ...] = JOINT_NAMES
@@ -71,6 +80,9 @@ class HebiSettings:
     feedback_hz: float = DEFAULT_FEEDBACK_HZ
     command_lifetime_ms: int = DEFAULT_COMMAND_LIFETIME_MS
     feedback_timeout_s: float = DEFAULT_FEEDBACK_TIMEOUT_S
+    gripper: str | None = None
+    gripper_close_effort: float = GRIPPER_CLOSE_EFFORT
+    gripper_open_effort: float = GRIPPER_OPEN_EFFORT
 
     def __post_init__(self) -> None:
         if len(self.names) != len(JOINT_NAMES) or not all(self.names):
@@ -106,7 +118,15 @@ class ArmConfig:
             "command_lifetime_ms": h.command_lifetime_ms,
             "gains_file": self.gains_file,
             "feedback_timeout_s": h.feedback_timeout_s,
+            "gripper": h.gripper,
+            "gripper_close_effort": h.gripper_close_effort,
+            "gripper_open_effort": h.gripper_open_effort,
         }
+
+    @property
+    def robot_model(self) -> str:
+        """The arm's model name (:func:`robots.model.load_robot`): with a gripper, the A-2085-06G's."""
+        return GRIPPER_MODEL if self.hebi.gripper is not None else DEFAULT_ROBOT
 
 
 def load_arm_config(path: str | Path | None = None) -> ArmConfig:

@@ -286,14 +286,15 @@ def run_slave(
     packaged config), never from the simulation's scenario; it is parked before its modules are
     released, however the loop ends, and an exception in the loop is then raised as a SessionError.
     Either is :func:`~wbc.runtime.slave_station.build_slave`'s."""
-    robot = load_robot(scenario.robot.model) if backend == "mujoco" else load_robot()
-    prepare_outputs(dataset, robot=robot)
     if backend == "mujoco":
         cell: Scenario | ArmConfig = scenario
+        robot = load_robot(scenario.robot.model)
     elif backend == "hebi":
         cell = arm_config if arm_config is not None else load_arm_config()
+        robot = load_robot(cell.robot_model)
     else:
         raise ValueError(f"unknown backend {backend!r}; use 'mujoco' or 'hebi'")
+    prepare_outputs(dataset, robot=robot)
     options = link if link is not None else LinkOptions("udp", listen, remote=remote)
     elapsed = np.zeros(1)
     slave = build_slave(

@@ -310,7 +310,9 @@ class SlaveArm:
         """The MuJoCo model of the arm in its cell: the twin's own, or, for the real arm, the one its
         simulation would run."""
         return (
-            self.world.model if self.world is not None else scene_spec(self.cell, table=self.table).compile()
+            self.world.model
+            if self.world is not None
+            else scene_spec(self.cell, table=self.table, robot=self.controller.robot).compile()
         )
 
 
@@ -485,14 +487,14 @@ def build_slave(
     not wait in a socket nobody reads while the arm is set up, to be refused as stale (``teleop slave``).
 
     ``t`` is the run's clock signal, a buffer the caller refills each cycle (``SlaveLoop.run``'s
-    ``before``). ``robot`` is the arm's model (default a scenario's ``robot.model``, an arm config's the
-    A-2085-06), ``twin`` how a scenario's world is
+    ``before``). ``robot`` is the arm's model (default a scenario's ``robot.model``, an arm config's
+    :attr:`~wbc.runtime.arm_config.ArmConfig.robot_model`), ``twin`` how a scenario's world is
     built. ``paced``: the loop runs in real time and records each iteration's work (``loop_us``).
     ``out_dir``: the recording streams to ``out_dir/recording.f64`` (else a temporary file). ``live``
     opens the live view (``cycles``: the run's length if known). ``signals`` are recorded after the
     station's (:func:`station_signals`): a master station's when it shares the loop, say."""
     if robot is None:
-        robot = load_robot(cell.robot.model) if isinstance(cell, Scenario) else load_robot()
+        robot = load_robot(cell.robot.model if isinstance(cell, Scenario) else cell.robot_model)
     opener = link if callable(link) else None
     with ExitStack() as undo:
         if opener is None:
