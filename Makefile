@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 # (Re)create the venv when it is missing, or stale: older than pyproject.toml or built by another python.
 # The build requirements go in first and the package builds without isolation, so that the compiled
 # kernels link the very Pinocchio/coal libraries the venv runs (setup.py); editing the kernel rebuilds.
-$(STAMP): pyproject.toml setup.py $(wildcard */_*_kernel.cpp */*/_*_kernel.cpp) robots/numerics/mat3.hpp
+$(STAMP): pyproject.toml setup.py $(wildcard */_*_kernel.cpp */*/_*_kernel.cpp */*.hpp */*/*.hpp */*/*/*.hpp)
 	@if [ ! -x $(PY) ] || ! $(PY) -c 'import sys; sys.exit(0)' 2>/dev/null || \
 	   [ "$$($(PY) -c 'import sys; print(sys.version_info[:2])')" != "$$($(PYTHON) -c 'import sys; print(sys.version_info[:2])')" ]; then \
 	  rm -rf $(VENV); $(PYTHON) -m venv $(VENV); fi

@@ -1,6 +1,7 @@
 """Builds the compiled kernels — ``wbc.ik._ik_kernel`` (the IK), ``wbc.control._torque_kernel`` (the
-torque law), ``wbc.link._packet_kernel`` (the link's codec) and ``retarget._retarget_kernel`` (the
-sample gate and the pose map) — against the C++ headers and libraries that the Pinocchio, coal,
+torque law), ``wbc.control._cycle_kernel`` (the slave's whole cycle, over those two and ruckig's C++),
+``wbc.link._packet_kernel`` (the link's codec) and ``retarget._retarget_kernel`` (the sample gate and the
+pose map) — against the C++ headers and libraries that the Pinocchio, coal,
 proxsuite and Eigen wheels install under their cmeel prefix.
 ``robots.numerics._mat3_kernel`` binds ``robots/numerics/mat3.hpp`` as it is, for tests/test_mat3.py.
 
@@ -25,14 +26,25 @@ if not (PREFIX / "include" / "pinocchio").is_dir() or not (PREFIX / "include" / 
     raise RuntimeError(f"Pinocchio and Eigen headers not found under {PREFIX}: pip install pin cmeel-eigen")
 
 
-def kernel(name: str, libraries: list[str], headers: tuple[str, ...] = ()) -> Pybind11Extension:
-    """The extension ``name`` (``package._kernel``) from its ``.cpp``, linked to ``libraries`` of the
-    cmeel prefix, including the project's ``headers`` (paths from the project root: rebuilt when they
-    change, and shipped in an sdist)."""
+#: ruckig's C++ (MIT, its LICENSE beside it), the very library the ruckig wheel binds, at the wheel's version:
+#: the compiled cycle's brake. Only its cloud client is left out.
+RUCKIG = Path("third_party/ruckig")
+IK_HEADERS = ("wbc/ik/ik_kernel.hpp",)
+TORQUE_HEADERS = ("wbc/control/torque_kernel.hpp",)
+RETARGET_HEADERS = ("retarget/retarget.hpp", "robots/numerics/mat3.hpp")
+CYCLE_HEADERS = tuple(str(path) for path in sorted(Path("wbc/control/cycle").glob("*.hpp")))
+
+
+def kernel(
+    name: str, libraries: list[str], headers: tuple[str, ...] = (), sources: tuple[str, ...] = ()
+) -> Pybind11Extension:
+    """The extension ``name`` (``package._kernel``) from its ``.cpp`` and ``sources``, linked to
+    ``libraries`` of the cmeel prefix, including the project's ``headers`` (paths from the project root:
+    rebuilt when they change, and shipped in an sdist)."""
     return Pybind11Extension(
         name,
-        [name.replace(".", "/") + ".cpp"],
-        include_dirs=["."],
+        [name.replace(".", "/") + ".cpp", *sources],
+        include_dirs=[".", str(RUCKIG / "include")],
         depends=list(headers),
         cxx_std=17,
         define_macros=[
@@ -56,11 +68,21 @@ def kernel(name: str, libraries: list[str], headers: tuple[str, ...] = ()) -> Py
 setup(
     ext_modules=[
         kernel(
-            "wbc.ik._ik_kernel", ["pinocchio_default", "pinocchio_collision", "coal", "boost_serialization"]
+            "wbc.ik._ik_kernel",
+            ["pinocchio_default", "pinocchio_collision", "coal", "boost_serialization"],
+            headers=IK_HEADERS,
         ),
-        kernel("wbc.control._torque_kernel", ["pinocchio_default", "boost_serialization"]),
+        kernel(
+            "wbc.control._torque_kernel", ["pinocchio_default", "boost_serialization"], headers=TORQUE_HEADERS
+        ),
+        kernel(
+            "wbc.control._cycle_kernel",
+            ["pinocchio_default", "pinocchio_collision", "coal", "boost_serialization"],
+            headers=IK_HEADERS + TORQUE_HEADERS + RETARGET_HEADERS + CYCLE_HEADERS,
+            sources=tuple(str(path) for path in sorted((RUCKIG / "src").glob("*.cpp"))),
+        ),
         kernel("wbc.link._packet_kernel", [], headers=("robots/numerics/mat3.hpp",)),
-        kernel("retarget._retarget_kernel", [], headers=("robots/numerics/mat3.hpp",)),
+        kernel("retarget._retarget_kernel", [], headers=RETARGET_HEADERS),
         kernel("robots.numerics._mat3_kernel", [], headers=("robots/numerics/mat3.hpp",)),
     ],
     cmdclass={"build_ext": build_ext},

@@ -71,6 +71,16 @@ class Configuration:
         self._q[:] = q
         self._stale = True
 
+    def writable_q(self) -> np.ndarray:
+        """The joint vector's own buffer, for a compiled stage that moves q in place (the controller's cycle,
+        :mod:`wbc.control.cycle`); :meth:`moved` after each write makes the kinematics follow."""
+        return self._q
+
+    def moved(self) -> None:
+        """q was written in place (:meth:`writable_q`): the kinematics follow on the next read of
+        :attr:`data`."""
+        self._stale = True
+
     def get_transform(self, frame_id: int) -> pin.SE3:
         """Placement of a frame in the base frame, ``oMf`` (not copied: read it before the next update)."""
         return self.data.oMf[frame_id]

@@ -82,6 +82,14 @@ class _FrameTaskBase(Task):
             view.setflags(write=False)
         return views
 
+    def writable_target_buffers(self) -> tuple[np.ndarray, np.ndarray]:
+        """The target buffers themselves (p* and R*ᵀ, as :attr:`target_buffers`), for a compiled cycle
+        that sets the target in place every cycle with ``set_target``'s checks (:mod:`wbc.control.cycle`);
+        a target must have been set once."""
+        if not self._has_target:
+            raise ValueError(f"{type(self).__name__}({self.frame!r}): no target set; call set_target first")
+        return self._target_position, self._target_rotation_t
+
     def _prepare(self, configuration: Configuration) -> None:
         """Bind to the configuration's model and data on first use; fail if no target was set."""
         if self._model is not configuration.model:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from oracle_cycle import OracleController
 from oracle_ik import AGREEMENT, OracleIK
 
 from robots import a2085
@@ -110,11 +111,12 @@ def test_watchdog_hold_needs_a_fresh_clutch_press(robot):
 
 
 def test_the_compiled_ik_drives_the_controller_like_the_oracle(robot):
-    """The compiled IK and its numpy oracle, each inside the whole cycle (with self-collision), give the
-    same IK references and torques over a second of a moving master."""
+    """The compiled cycle (its compiled IK) and the Python cycle around the IK's numpy oracle
+    (tests/oracle_cycle.py with tests/oracle_ik.py), each with self-collision, give the same IK references
+    and torques over a second of a moving master."""
     runs = []
     for oracle in (False, True):
-        controller = TeleopController(robot, ControllerSettings())
+        controller = (OracleController if oracle else TeleopController)(robot, ControllerSettings())
         if oracle:
             ik = controller.ik
             controller.ik = OracleIK(controller.reference, ik.tasks, ik.limits, ik.collision)

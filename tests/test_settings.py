@@ -86,7 +86,7 @@ def test_the_tree_round_trips_through_json_and_reaches_every_field():
 def test_the_controller_hands_each_stage_the_trees_values():
     """One default per quantity: the stages take their numbers from the tree, never their own. Built
     from a tree whose contact, force and watchdog values all differ from the defaults (and from each
-    other), the controller's contact guard, detector, estimator, force renderer and watchdog hold
+    other), the compiled cycle's contact guard, detector, estimator, force renderer and watchdog hold
     exactly those values, each in its own place (an argument passed to the wrong parameter would
     show)."""
     tree = ControllerSettings.from_dict(
@@ -110,20 +110,15 @@ def test_the_controller_hands_each_stage_the_trees_values():
     defaults = ControllerSettings()
     assert (tree.contact, tree.force, tree.watchdog) != (defaults.contact, defaults.force, defaults.watchdog)
     controller = TeleopController(load_robot(), tree)
-    guard, force = controller.contact_guard, controller.force
-    held = (guard.touch_speed, guard.approach_rate, guard.model_tolerance, guard.max_force, guard.preload)
-    assert held == (0.02, 7.0, 0.004, 15.0, 1.25)
-    assert guard.rise == pytest.approx(40.0 * tree.dt)
-    assert (controller.detector.on, controller.detector.off) == (3.0, 0.75)
-    estimator = controller.estimator
-    assert np.all(estimator.observer.gain == 80.0) and estimator.payload.max_mass == 0.5
-    assert (force.force_scale, force.rate_limit, force.bandwidth, force.tangential_scale) == (
-        0.2,
-        30.0,
-        10.0,
-        0.25,
-    )
-    assert controller.watchdog.timeout_s == 0.02
+    held = controller.kernel.settings()  # read back from where each stage keeps it
+    contact = ("touch_speed", "approach_rate", "model_tolerance_m", "max_force_n", "preload_n")
+    assert tuple(held[name] for name in contact) == (0.02, 7.0, 0.004, 15.0, 1.25)
+    assert held["force_rate"] == pytest.approx(40.0)
+    assert (held["touch_on_n"], held["touch_off_n"]) == (3.0, 0.75)
+    assert held["observer_gain"] == [80.0] * 6 and held["max_payload_kg"] == 0.5
+    force = ("scale", "rate_limit", "bandwidth_hz", "tangential_scale")
+    assert tuple(held[name] for name in force) == (0.2, 30.0, 10.0, 0.25)
+    assert held["timeout_s"] == 0.02
 
 
 def test_the_master_stations_defaults_are_the_trees():

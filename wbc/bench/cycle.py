@@ -5,7 +5,11 @@ loops paced the same way whose only work is the session's median work, spent spi
 (misses when the machine takes the core away) or on fixed float work (misses also when the core runs
 slower than it did a moment before) — wbc/bench/machine_floor.py.
 
-Run as ``teleop bench cycle [--seconds 10] [--json FILE]`` or ``python -m wbc.bench.cycle``.
+``--compare REV`` builds another revision's kernels in a temporary tree and interleaves the two benches in
+one run, ``--rounds`` times each (wbc/bench/compare.py).
+
+Run as ``teleop bench cycle [--seconds 10] [--json FILE] [--compare REV [--rounds 3]]`` or
+``python -m wbc.bench.cycle``.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from sim.scenario import load_scenario
+from wbc.bench.compare import compare
 from wbc.bench.machine_floor import FLOOR_KINDS, run_floor
 from wbc.control.controller import STAGES
 from wbc.runtime.session import run_sim
@@ -43,7 +48,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=10.0, help="paced run length (default 10 s)")
     parser.add_argument("--scenario", type=Path, help="scenario JSON (default: the packaged default)")
     parser.add_argument("--json", type=Path, help="also write the table as JSON here")
+    parser.add_argument(
+        "--compare",
+        metavar="REV",
+        help="interleave with the bench of git revision REV, built in a temporary tree",
+    )
+    parser.add_argument("--rounds", type=int, default=3, help="with --compare: rounds of each (default 3)")
     args = parser.parse_args(argv)
+    if args.compare is not None:
+        if args.rounds < 1:
+            parser.error("--rounds must be ≥ 1")
+        runs = compare(args.compare, args.seconds, args.rounds, args.scenario)
+        if args.json is not None:
+            args.json.write_text(json.dumps(runs, indent=2) + "\n")
+        return 0
 
     scenario = load_scenario(args.scenario)
     scenario = dataclasses.replace(scenario, duration=args.seconds)

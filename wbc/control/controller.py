@@ -1,4 +1,4 @@
-"""One control cycle of the teleoperation slave, top to bottom.
+"""One control cycle of the teleoperation slave, top to bottom, in one compiled call.
 
     master sample ─► retarget ─► IK (QP) ─► smooth (ruckig) ─► torque layer ─► command
                                                                contact wrench ─► force for the master
@@ -24,25 +24,30 @@ touches and the touched plane follows (:mod:`wbc.control.touch`). The guard pres
 the operator's force (:mod:`wbc.control.contact_guard`), the master renders it (the plane goes out
 in the cycle's :attr:`CycleOutput.surface_normal` and :attr:`CycleOutput.surface_offset`, in the
 stylus's coordinates), and the estimated payload joins the torque layer's model.
+
+The cycle is one call of ``wbc.control._cycle_kernel`` (wbc/control/_cycle_kernel.cpp, bound by
+:mod:`wbc.control.cycle`) over the output's arrays, bound once: it steps the very IK and torque kernels
+this controller's :class:`~wbc.ik.native.NativeIK` and :class:`~wbc.control.torque.TorqueController` built,
+so nothing in Python runs per cycle but the call. The stages it runs are written out in Python in their
+own modules (the equations, and the test oracle ``tests/oracle_cycle.py``, to which ``tests/
+test_cycle_kernel.py`` holds the kernel cycle by cycle); docs/architecture.md draws the map. A task of
+your own joins a :class:`~wbc.ik.native.NativeIK` through its Python hook, a slower path this cycle does
+not take.
 """
 
 from __future__ import annotations
 
 import enum
-import time
 from dataclasses import dataclass, field
 
 import coal
 import numpy as np
 import pinocchio as pin
 
-from retarget import FrameAlignment, OrientationMode, Pose, PoseRetargeter
-from retarget.conditioning import ConditionedTarget, TargetConditioner
-from retarget.haptics import ForceRenderer
+from retarget import FrameAlignment, OrientationMode
 from robots.configuration import Configuration
-from robots.interfaces import BUTTON_CLUTCH, ArmCommand, ArmState, MasterSample
+from robots.interfaces import ArmCommand, ArmState, MasterSample
 from robots.model import RobotModel
-from robots.numerics.finite import all_finite
 from robots.obstacles import Obstacle
 from tasks import (
     AccelerationLimit,
@@ -53,15 +58,11 @@ from tasks import (
     PostureTask,
     VelocityLimit,
 )
-from wbc.control.approach import ApproachLaw
-from wbc.control.contact_guard import ContactGuard
+from wbc.control import _cycle_kernel
+from wbc.control.cycle import ForceControls, RetargetCounters, build_cycle
 from wbc.control.reference import BRAKE_JERK_TIME, JointReference
-from wbc.control.reflection import ContactEstimator
 from wbc.control.settings import ControllerSettings
 from wbc.control.torque import TorqueController
-from wbc.control.touch import ContactDetector
-from wbc.control.watchdog import Watchdog
-from wbc.ik.differential import IKStatus
 from wbc.ik.native import NativeIK
 
 STAGES = ("retarget", "ik", "reference", "torque", "reflect")
@@ -155,9 +156,8 @@ class TeleopController:
             position_scale=s.retarget.position_scale,
             orientation_mode=OrientationMode[s.retarget.orientation_mode.upper()],
         )
-        self.retargeter = PoseRetargeter(self.alignment)
         self.reference = Configuration(robot)
-        # Tool-frame kinematics of q_ik (the retargeter's anchor); the measured q's are the estimator's.
+        # Tool-frame kinematics of q_ik at reset (the cycle's own are the kernel's).
         self._anchor = robot.model.createData()
         self._tool = robot.frame_id(robot.tool_frame)
         self.pose_task = FrameTask(
@@ -167,11 +167,6 @@ class TeleopController:
             gain=s.ik.pose_gain,
             lm_damping=s.ik.lm_damping,
         )
-        self.conditioner = TargetConditioner(
-            s.dt, s.retarget.conditioning_delay_s, s.retarget.conditioning_time_constant_s
-        )
-        self.approach = ApproachLaw(s.dt, s.ik.pose_gain)
-        self._no_acceleration = np.zeros(robot.nq)
         self.posture_task = PostureTask(s.ik.posture_cost)
         collision = None
         if s.ik.self_collision or obstacles:
@@ -189,44 +184,73 @@ class TeleopController:
             limits=[VelocityLimit(limits), ConfigurationLimit(limits), self.acceleration_limit],
             collision=collision,
         )
-        self.joint_reference = JointReference(s.dt, limits, BRAKE_JERK_TIME / s.smoothing.jerk_scale)
+        brake_jerk_time = BRAKE_JERK_TIME / s.smoothing.jerk_scale
+        self._joint_reference = JointReference(s.dt, limits, brake_jerk_time)
         self.torque = TorqueController(robot, s.torque, dt=s.dt)
-        self.estimator = ContactEstimator(robot, s.dt, s.contact.observer_gain, s.contact.max_payload_kg)
-        self.detector = ContactDetector(s.dt, s.contact.touch_on_n, s.contact.touch_off_n)
-        self.contact_guard = ContactGuard(
-            obstacles,
-            _tool_radius(robot),
-            s.dt,
-            touch_speed=s.contact.touch_speed,
-            approach_rate=s.contact.approach_rate,
-            model_tolerance=s.contact.model_tolerance_m,
-            max_force=s.contact.max_force_n,
-            preload=s.contact.preload_n,
-            force_rate=s.contact.force_rate,
+        self.output = out = CycleOutput()
+        reference = self._joint_reference.reference
+        # The pose task's buffers are the kernel's to fill each cycle; they hold a target before they are
+        # handed out.
+        tool = self._tool_pose(self._anchor, self.reference.q)
+        self.pose_task.set_target(tool.translation, tool.rotation)
+        pose_position, pose_rotation_t = self.pose_task.writable_target_buffers()
+        buffers = {name: getattr(out, name) for name in _OUTPUT_BUFFERS}
+        buffers.update(
+            command_tau=out.command.tau,
+            command_q=out.command.q,
+            command_dq=out.command.dq,
+            reference_q=self.reference.writable_q(),
+            joint_q=reference.q,
+            joint_dq=reference.dq,
+            joint_ddq=reference.ddq,
+            ik_acceleration=self.acceleration_limit.acceleration,
+            pose_target_position=pose_position,
+            pose_target_rotation_t=pose_rotation_t,
         )
-        #: The declared payload's θ = (m, m c) (zeros: none), whose weight a wrist sensor reads too.
-        self._declared_payload = robot.payload.parameters() if robot.payload is not None else np.zeros(4)
-        self._sensor_contact = np.zeros(6)
-        self._master_point = np.zeros(3)
-        self.force = ForceRenderer(
-            self.alignment,
-            force_scale=s.force.scale,
-            rate_limit=s.force.rate_limit,
-            enabled=s.force.feedback,
-            bandwidth=s.force.bandwidth_hz,
-            tangential_scale=s.force.tangential_scale,
+        self._kernel = build_cycle(
+            settings=s,
+            model_text=robot.model.saveToString(),
+            tool_frame=self._tool,
+            tool_radius=_tool_radius(robot),
+            alignment=self.alignment,
+            limits=limits,
+            brake_jerk_time=brake_jerk_time,
+            position_command=position_command,
+            declared_payload=robot.payload.parameters() if robot.payload is not None else np.zeros(4),
+            obstacles=obstacles,
+            ik_kernel=self.ik.kernel,
+            torque_kernel=self.torque.kernel,
+            buffers=buffers,
         )
-        self.watchdog = Watchdog(s.watchdog.timeout_s)
-        box = (s.retarget.workspace_min, s.retarget.workspace_max)
-        self._workspace = None if box[0] is None else tuple(zip(*box, strict=True))  # (low, high) per axis
-        self.counters = ControllerCounters()
-        self.output = CycleOutput()
-        self.mode = Mode.FOLLOW
-        self._await_release = False
-        self._heard_master = False
-        self._following = False
-        self._pose = Pose()
-        self._no_clutch = MasterSample()
+        #: The force renderer's controls (scale, feedback) and state; and the sample gate's counts.
+        self.force = ForceControls(self._kernel)
+        self.retargeter = RetargetCounters(self._kernel)
+
+    # ------------------------------------------------------------------ state
+    @property
+    def kernel(self) -> _cycle_kernel.CycleKernel:
+        """The compiled cycle this controller drives (its counters, the values it holds: tests and
+        benchmarks); :meth:`step` and :meth:`reset` are the way to run it."""
+        return self._kernel
+
+    @property
+    def mode(self) -> Mode:
+        """Following the master, or holding because it went silent."""
+        return _MODES[self._kernel.mode]
+
+    @property
+    def counters(self) -> ControllerCounters:
+        """The cycle's counts (a snapshot)."""
+        counts = self._kernel.counters()
+        return ControllerCounters(**{name: counts[name] for name in _cycle_kernel.COUNTERS})
+
+    @property
+    def joint_reference(self) -> JointReference:
+        """The joint reference the cycle writes (its q, q̇, q̈ arrays are :attr:`JointReference.reference`'s),
+        braking or not as the cycle left it; its next :meth:`JointReference.brake` (a park's) starts from
+        there."""
+        self._joint_reference.take_over(self._kernel.braking)
+        return self._joint_reference
 
     # ------------------------------------------------------------------ lifecycle
     def reset(self, state: ArmState) -> None:
@@ -237,239 +261,54 @@ class TeleopController:
         The IK then solves one discarded step from there and is reset again: its first call ever
         first-touches its memory, which cycle 0 would otherwise pay inside its period."""
         self.reference.update(state.q)
-        if all_finite(state.q):
-            measured = self._tool_pose(self._anchor, state.q)
-            self.output.tool_position[:] = measured.translation
-            self.output.tool_rotation[:] = measured.rotation
         self.posture_task.set_target(state.q)
         tool = self._tool_pose(self._anchor, self.reference.q)
         self.pose_task.set_target(tool.translation, tool.rotation)
         self.ik.solve(self.reference, self.dt)
         self.ik.reset()
-        self.joint_reference.reset(state.q)
         self.torque.reset()
-        self.estimator.reset(state)
-        self.detector.reset()
-        self.contact_guard.reset()
-        self.retargeter.reset()
-        self.force.reset()
-        self.watchdog.reset()
-        self.mode = Mode.FOLLOW
-        self._await_release = False
-        self._heard_master = False
-        self._following = False
-
-    def _clamp_to_workspace(self, goal: ConditionedTarget, box: tuple[tuple[float, float], ...]) -> None:
-        """Move the target into the workspace ``box`` ((low, high) per axis, robot base frame), stopping
-        its velocity along each clamped axis: the operator may reach past the box, the tool stays
-        inside. Scalar work on three axes, no arrays made per cycle."""
-        position, clamped = goal.position, False
-        for axis, (low, high) in enumerate(box):
-            value = position[axis]
-            if value < low or value > high:
-                position[axis] = low if value < low else high
-                goal.velocity[axis] = 0.0
-                clamped = True
-        self.counters.workspace_clamped += clamped
+        self._kernel.reset(state.q, state.dq)
 
     # ------------------------------------------------------------------ the cycle
     def step(self, sample: MasterSample | None, state: ArmState, now: float) -> CycleOutput:
         """One cycle. ``sample`` is the newest valid master sample received since the last cycle (None
-        if none arrived), ``state`` the measured arm state, ``now`` the loop's monotonic time (s)."""
-        clock = time.perf_counter_ns
-        start = clock()
-        out = self.output
-        stages = out.stage_us
-        sample = self._supervise(sample, now)
-        if sample is not None:
-            out.operator_force[0] = sample.surface_force[0]
-            out.master_position[:] = sample.position
-            out.master_rotation[:] = sample.rotation
-
-        # Contact as measured, at this cycle's state: the wrench on the tool, touching or not. While the
-        # estimator weighs the payload (it starts free: the start check) nothing counts as a touch.
-        contact = self._contact_wrench(state)
-        expecting = self.contact_guard.expecting
-        touching = self.detector.update(contact, expecting) and not self.estimator.payload.weighing
-        estimator = self.estimator
-        if estimator.valid:
-            out.tool_position[:] = estimator.position
-            out.tool_rotation[:] = estimator.rotation
-
-        # Retarget, anchored on the reference tool pose.
-        tool = self._tool_pose(self._anchor, self.reference.q)
-        self._pose.position[:] = tool.translation
-        self._pose.rotation[:] = tool.rotation
-        accepted = self.retargeter.counters.accepted
-        target = self.retargeter.update(sample, self._pose)
-        out.target_position[:] = target.position
-        out.target_rotation[:] = target.rotation
-        engaged = target.engaged and self.mode is Mode.FOLLOW
-        if engaged:
-            if target.just_engaged or not self._following:
-                t_master = sample.t if sample is not None else now
-                self.conditioner.reset(t_master, now, target.position, target.rotation)
-            elif self.retargeter.counters.accepted > accepted:
-                self.conditioner.push(sample.t, now, target.position, target.rotation)
-            goal = self.conditioner.update(now)
-            if self._workspace is not None:
-                self._clamp_to_workspace(goal, self._workspace)
-            self.contact_guard.press(
-                goal,
-                out.tool_position,
-                estimator.velocity,
-                touching,
-                contact[:3],
-                out.operator_force[0] / self.force.force_scale,
+        if none arrived), ``state`` the measured arm state, ``now`` the loop's monotonic time (s).
+        One call of the compiled cycle (module docstring), which refills :attr:`output`."""
+        if sample is None:
+            self._kernel.idle(state.q, state.dq, state.tau, state.wrench, now)
+        else:
+            self._kernel.step(
+                sample.t,
+                sample.buttons,
+                sample.position,
+                sample.rotation,
+                sample.joint_angles,
+                sample.surface_force,
+                state.q,
+                state.dq,
+                state.tau,
+                state.wrench,
+                now,
             )
-            self.approach.aim(tool.translation, tool.rotation, goal)
-            self.contact_guard.govern(
-                tool.translation, self.approach.position, self.approach.gain, out.tool_position
-            )
-        else:
-            self.contact_guard.relax()  # nobody is pressing: the press force ramps down
-        out.press_force[0] = self.contact_guard.force
-        t_retarget = clock()
-
-        # IK while following; otherwise brake to rest and hold, with q_ik on the held reference.
-        joint_reference = self.joint_reference
-        ik_ok = True
-        if engaged:
-            if not self._following:  # (re-)engaged: the IK starts from the held reference
-                self.reference.update(joint_reference.reference.q)
-                self.ik.reset(joint_reference.reference.dq)
-                self._following = True
-            self.pose_task.set_target(self.approach.position, self.approach.rotation)
-            out.ik_target_position[:] = self.approach.position
-            bounds = self.acceleration_limit.acceleration
-            self.torque.acceleration_bounds(self.reference.q, joint_reference.reference.dq, bounds)
-            if self.settings.smoothing.acceleration_scale != 1.0:
-                bounds *= self.settings.smoothing.acceleration_scale
-            result = self.ik.solve(self.reference, self.dt)
-            ik_ok = result.status is IKStatus.SOLVED
-            t_ik = clock()
-            if ik_ok:
-                self.reference.integrate_inplace(result.v, self.dt)
-                reference = joint_reference.follow(self.reference.q, result.v)
-            else:
-                self.counters.ik_fallbacks += 1
-            if not (ik_ok and reference.ok):
-                self._following = False  # the next cycle restarts the IK from the braked reference
-        else:
-            self._following = False
-            t_ik = clock()
-        if not self._following:
-            reference = joint_reference.brake(self.acceleration_limit.acceleration)
-            self.reference.update(reference.q)
-        out.acceleration_limit[:] = self.acceleration_limit.acceleration
-        t_reference = clock()
-        if not reference.ok:
-            self.counters.reference_errors += 1
-
-        # Torque layer, and the press's wrench through Jᵀ. While pressing the integrator stands still, and
-        # the reference's acceleration feed-forward is dropped: a pressed tool is held by the contact, not
-        # free to accelerate, and M q̈_ref of its sideways motion would only push the contact.
-        pressing = self.contact_guard.pressing
-        self.torque.hold_integral(pressing)
-        ddq = self._no_acceleration if pressing else reference.ddq
-        if not (all_finite(state.q) and all_finite(state.dq)):
-            self.counters.bad_states += 1
-        command = out.command
-        if self.position_command:
-            command.tau[:] = self.torque.feedforward_effort(state.q, reference.dq, ddq)
-            command.q[:] = reference.q
-            command.dq[:] = reference.dq
-        else:
-            command.tau[:] = self.torque.compute(state.q, state.dq, reference.q, reference.dq, ddq)
-        if pressing and estimator.valid:  # τ += Jᵀ [−F n; 0]
-            command.tau += estimator.jacobian.T @ self.contact_guard.press_wrench(out.tool_position)
-            np.clip(command.tau, -self.limits.effort, self.limits.effort, out=command.tau)
-        if self.counters.cycles % PAYLOAD_EVERY == 0:  # the estimated payload joins the torque layer's model
-            self.torque.carry(self._tool, estimator.payload.held())
-        t_torque = clock()
-
-        # Force reflection of the measured contact; the touched plane for the master's own rendering.
-        out.wrench[:] = contact
-        surface = self.contact_guard.surface
-        buttons = sample.buttons if sample is not None else None
-        normal = surface.normal if surface.active else None
-        out.master_force[:] = self.force.update(contact, self.dt, buttons, normal, touching)
-        plane = self.contact_guard.plane() if engaged else None
-        if plane is not None:
-            np.matmul(self.alignment.rotation.T, plane[1], out=out.surface_normal)
-            point = self.retargeter.master_point(plane[0], self._master_point)
-            out.surface_offset[0] = float(out.surface_normal @ point)
-        else:
-            out.surface_normal.fill(0.0)
-            out.surface_offset[0] = 0.0
-        out.wrench_estimate[:] = estimator.wrench
-        out.payload_estimate[0] = estimator.payload.mass
-        out.payload_estimate[1:] = estimator.payload.com
-        t_reflect = clock()
-
-        out.flags[:] = (
-            engaged,
-            self.mode is Mode.HOLD,
-            ik_ok,
-            reference.ok,
-            engaged and self.contact_guard.governed,
-            touching,
-        )
-        self.counters.cycles += 1
-        end = clock()
-        stages[:] = (
-            (t_retarget - start) * 1e-3,
-            (t_ik - t_retarget) * 1e-3,
-            (t_reference - t_ik) * 1e-3,
-            (t_torque - t_reference) * 1e-3,
-            (t_reflect - t_torque) * 1e-3,
-        )
-        out.compute_us[0] = (end - start) * 1e-3
-        return out
-
-    def _contact_wrench(self, state: ArmState) -> np.ndarray:
-        """The wrench on the tool this cycle (N, N·m; base axes, about the tool point): the wrist sensor's,
-        less the payload's weight it also reads, where there is one and it is used; else the estimate
-        from the joint efforts. The estimator runs either way (its payload fit and kinematics)."""
-        estimate = self.estimator.update(state, self.detector.touching)
-        if not (self.settings.force.use_wrist_sensor and all_finite(state.wrench)):
-            self.counters.wrench_estimated += 1
-            return estimate
-        payload, sensed = self.estimator.payload, self._sensor_contact
-        np.matmul(payload.regressor, self._declared_payload, out=sensed)
-        sensed += payload.wrench
-        np.subtract(state.wrench, sensed, out=sensed)
-        return sensed
+        self.reference.moved()
+        return self.output
 
     def _tool_pose(self, data: pin.Data, q: np.ndarray) -> pin.SE3:
-        """FK(q) of the tool frame alone, in ``data``: joint placements and that one frame, no Jacobians
-        (the native IK reads only q_ik, so with it nothing else computes the kinematics of q_ik)."""
+        """FK(q) of the tool frame alone, in ``data``: joint placements and that one frame, no Jacobians."""
         model = self.robot.model
         pin.forwardKinematics(model, data, q)
         return pin.updateFramePlacement(model, data, self._tool)
 
-    def _supervise(self, sample: MasterSample | None, now: float) -> MasterSample | None:
-        """Watchdog and re-engagement latch: the sample the retargeter may see this cycle."""
-        if sample is not None:
-            self.watchdog.feed(now)
-            self._heard_master = True
-        expired = self._heard_master and self.watchdog.check(now)
-        if expired and self.mode is Mode.FOLLOW:
-            self.mode = Mode.HOLD
-            self.counters.watchdog_trips += 1
-            self.retargeter.reset()
-            self._await_release = True
-        elif not expired and self.mode is Mode.HOLD:
-            # Fresh samples again; the IK restarts from the held reference at the next engagement.
-            self.mode = Mode.FOLLOW
-        if sample is not None and self._await_release:
-            if sample.clutch:
-                # Until the operator lets go of the clutch, the sample counts as "not engaged".
-                self._no_clutch.copy_from(sample)
-                self._no_clutch.buttons = sample.buttons & ~BUTTON_CLUTCH
-                return self._no_clutch
-            self._await_release = False
-        return sample
+
+#: The output's arrays the kernel writes, by field name.
+_OUTPUT_BUFFERS = (
+    "master_force", "target_position", "target_rotation", "ik_target_position", "press_force",
+    "operator_force",
+    "master_position", "master_rotation", "tool_position", "tool_rotation", "wrench", "wrench_estimate",
+    "payload_estimate", "surface_normal", "surface_offset", "flags", "acceleration_limit", "compute_us",
+    "stage_us",
+)  # fmt: skip
+_MODES = {int(_cycle_kernel.Mode.__members__[mode.name]): mode for mode in Mode}
 
 
 def _tool_radius(robot: RobotModel) -> float:

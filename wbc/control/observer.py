@@ -45,15 +45,22 @@ class MomentumObserver:
         self.model = model
         self.data = model.createData()
         self.dt = float(dt)
-        self.gain = np.broadcast_to(np.asarray(gain, dtype=float), (n,)).copy()
-        if not np.all(np.isfinite(self.gain)) or np.any(self.gain <= 0) or np.any(self.gain * dt >= 2):
-            raise ValueError(f"MomentumObserver.gain must be in (0, 2/dt) rad/s per joint, got {gain!r}")
+        self.gain = self.check_gain(gain, n, dt)
         self.n = n
         self.residual = np.zeros(n)
         self._integral = np.zeros(n)
         self._momentum = np.zeros(n)
         self._drift = np.zeros(n)
         self._started = False
+
+    @staticmethod
+    def check_gain(gain: float | Sequence[float], n: int, dt: float) -> np.ndarray:
+        """``gain`` (one value or one per joint) as ``n`` values; ValueError unless each is in (0, 2/dt)
+        rad/s, where the discrete observer is stable."""
+        values = np.broadcast_to(np.asarray(gain, dtype=float), (n,)).copy()
+        if not np.all(np.isfinite(values)) or np.any(values <= 0) or np.any(values * dt >= 2):
+            raise ValueError(f"MomentumObserver.gain must be in (0, 2/dt) rad/s per joint, got {gain!r}")
+        return values
 
     def reset(self, q: np.ndarray, dq: np.ndarray) -> None:
         """Start at (q, q̇) with r = 0: the momentum there is p(0)."""

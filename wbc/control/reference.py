@@ -49,6 +49,7 @@ class JointReference:
         self._brake = ReferenceSmoother(dt, limits)
         self.reference = SmoothedReference(np.zeros(self.dof), np.zeros(self.dof), np.zeros(self.dof))
         self.braking = True
+        self._reseed = False
         #: Following steps refused, by reason (the reference then brakes).
         self.rejects: Counter[str] = Counter()
 
@@ -88,12 +89,19 @@ class JointReference:
         self.braking = False
         return ref
 
+    def take_over(self, braking: bool) -> None:
+        """The reference was written by another (the compiled cycle, into these very arrays), ``braking``
+        or not: the next :meth:`brake` starts afresh from it, as from a reference that was following."""
+        self.braking = braking
+        self._reseed = True
+
     def brake(self, acceleration: np.ndarray | None = None) -> SmoothedReference:
         """One cycle of braking to rest (then holding): the first call after following starts the
         brake from the current reference with ``acceleration`` (rad/s², default the limits' own) and a
         jerk reaching it in ``jerk_time``."""
         ref = self.reference
-        if not self.braking:
+        if not self.braking or self._reseed:
+            self._reseed = False
             a = np.array(self.limits.acceleration if acceleration is None else acceleration)
             self._brake.set_limits(
                 JointLimits(

@@ -192,6 +192,12 @@ class TorqueController:
         self._kernel.bind_outputs(self._tau, self.saturated)
         self.counters = TorqueCounters()
 
+    @property
+    def kernel(self) -> _torque_kernel.TorqueKernel:
+        """The compiled law this controller drives, for the compiled cycle (:mod:`wbc.control.cycle`), which
+        calls it in its place: cycles it computes are not in :attr:`counters`."""
+        return self._kernel
+
     def _count(self, flags: int) -> None:
         """Add a cycle's kernel flags to the counters."""
         counters = self.counters
