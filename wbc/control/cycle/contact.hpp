@@ -15,7 +15,7 @@ namespace wbc_cycle {
 
 /// Touching or not, with hysteresis (wbc/control/touch.py, ContactDetector).
 struct ContactDetector {
-  double dt = 0.0, on = 2.0, off = 0.6, hold = 0.02, below = 0.0;
+  double dt = 0.0, on = 0.0, off = 0.0, hold = 0.0, below = 0.0;  // dt, on, off, hold: the settings
   bool touching = false;
   long touches = 0;
 
@@ -179,8 +179,9 @@ struct ContactGuard {
   static constexpr double kGovernLead = 0.002;
 
   std::vector<Obstacle> obstacles;  // the declared contact obstacles
-  double tool_radius = 0.0, dt = 0.0, touch_speed = 0.01, approach_rate = 5.0, model_tolerance = 0.006;
-  double max_force = 20.0, preload = 1.5, rise = 0.0, fall = 0.0;
+  // The settings (the kernel's constructor sets every one).
+  double tool_radius = 0.0, dt = 0.0, touch_speed = 0.0, approach_rate = 0.0, model_tolerance = 0.0;
+  double max_force = 0.0, preload = 0.0, rise = 0.0, fall = 0.0;
   TouchedSurface surface;
   double force = 0.0, untouched = 0.0, governed_for = 0.0;
   bool pressing = false, governed = false;

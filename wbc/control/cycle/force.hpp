@@ -16,8 +16,9 @@ struct ForceRenderer {
   static constexpr int kButtonAux = 2;
 
   mat3::Mat3 rotation_t{};  // R_rmᵀ
-  double force_scale = 0.1, scale_goal = 0.1, scale_rate = 0.0, peak_force = 3.3, rate_limit = 50.0;
-  double ramp_time = 1.0, bandwidth = 15.0, tangential_scale = 0.5, gain = 0.0;
+  // The settings (the kernel's constructor sets every one from the controller's settings tree).
+  double force_scale = 0.0, scale_goal = 0.0, scale_rate = 0.0, peak_force = 0.0, rate_limit = 0.0;
+  double ramp_time = 0.0, bandwidth = 0.0, tangential_scale = 0.0, gain = 0.0;
   bool enabled = true, aux_held = false;
   double low_pass[6] = {};
   double force[3] = {};
