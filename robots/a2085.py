@@ -9,15 +9,18 @@ HEBI's URDF components. Velocity and torque limits are the conservative X-series
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from robots.arms.spec import ArmSpec, GripperSpec
+from robots.arms.springs import SpringSpec
 from robots.limits import JointLimits
 
 URDF_PATH = Path(__file__).with_name("a2085.urdf")
+#: The kit with the parallel gripper on its flange instead of the ball.
+GRIPPER_URDF_PATH = Path(__file__).with_name("a2085_gripper.urdf")
 
 FAMILY = "Arm"
 JOINT_NAMES = ("J1_base", "J2_shoulder", "J3_elbow", "J4_wrist1", "J5_wrist2", "J6_wrist3")
@@ -77,37 +80,6 @@ class ActuatorSpec:
         return (0.055, 0.0375, self.output_z / 2)
 
 
-@dataclass(frozen=True)
-class SpringSpec:
-    """One module's effort sensing: spring stiffness at rest ``k0`` and at full load ``k1`` (N·m/rad),
-    the peak torque it is sized for ``peak`` (N·m), the deflection encoders' ``resolution`` (rad),
-    the hysteresis half-width ``hysteresis`` (rad), the calibration's largest gain error
-    ``gain_error`` (a fraction) and the default noise ``noise`` (N·m, one standard deviation)."""
-
-    k0: float
-    k1: float
-    peak: float
-    resolution: float
-    hysteresis: float
-    gain_error: float
-    noise: float
-
-    def __post_init__(self) -> None:
-        for name in ("k0", "k1", "peak", "resolution"):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
-                raise ValueError(f"SpringSpec.{name} must be finite and > 0, got {getattr(self, name)}")
-        for name in ("hysteresis", "gain_error", "noise"):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
-                raise ValueError(f"SpringSpec.{name} must be finite and ≥ 0, got {getattr(self, name)}")
-        if self.k1 < self.k0:
-            raise ValueError(f"SpringSpec.k1 ({self.k1}) must be ≥ k0 ({self.k0}): the spring stiffens")
-
-    @property
-    def full_deflection(self) -> float:
-        """δ_f = 2 τ_max / (k₀ + k₁): the deflection at the peak torque (rad)."""
-        return 2.0 * self.peak / (self.k0 + self.k1)
-
-
 _X8_INERTIA = (2.46e-4, 3.80e-4, 4.63e-4, 4.44e-5, 2.66e-5, 4.22e-6)
 _X5_INERTIA = (1.5e-4, 2.55e-4, 3.50e-4, 3.41e-5, 1.18e-5, 2.29e-6)
 # Armature: rotor inertia reflected through the gearbox, J_rotor · N² (X8-9 N = 762, X8-16 N = 1462,
@@ -164,4 +136,66 @@ def joint_limits() -> JointLimits:
         acceleration=np.array([a.acceleration for a in ACTUATORS]),
         jerk=np.array([a.jerk for a in ACTUATORS]),
         effort=np.array([a.effort for a in ACTUATORS]),
+    )
+
+
+# The parallel gripper (HEBI's X5-driven gripper as the reference; docs/arms.md says what is assumed): an
+# X5-1 in a housing on the flange drives two fingers 0–40 mm each (80 mm between them), 20 N each at most
+# (the X5-1's 2.5 N·m through the mechanism, limited), at 50 mm/s. The housing weighs the X5-1 and its
+# mechanism, each finger 30 g. The tool point, the centre of a 10 mm sphere that may touch contact
+# obstacles, sits on the axis 2 mm beyond the fingertips, the sphere reaching 12 mm beyond them: more
+# than the 10 mm the IK keeps every other link off a contact obstacle, so the sphere is what touches it.
+GRIPPER = GripperSpec(
+    joints=("finger_left_joint", "finger_right_joint"),
+    open_m=0.04,
+    closed_m=0.0,
+    force_n=20.0,
+    speed_mps=0.05,
+    stiffness=2000.0,
+    damping=20.0,
+)
+#: The housing stands off the flange on a 15 mm adapter plate, which keeps it clear of the J5 module.
+GRIPPER_MOUNT_Z = 0.015  # m
+GRIPPER_HOUSING_SIZE = (0.07, 0.11, 0.05)  # m: x, y across the fingers' travel, z along the flange axis
+GRIPPER_HOUSING_MASS = 0.45  # kg
+GRIPPER_FINGER_SIZE = (0.02, 0.012, 0.06)  # m
+GRIPPER_FINGER_MASS = 0.03  # kg
+GRIPPER_TOOL_RADIUS = 0.01  # m
+#: The torque layer's gains with the gripper (controller.torque): the wrist carries 0.5 kg more than the
+#: ball and what it grasps, so its joints are stiffer, ω_n ≈ 27–29 rad/s at their inertia with the
+#: gripper (twice the ball's J4–J6 inertia), damping near critical; the kit's others as they are.
+GRIPPER_TORQUE = {
+    "kp": [80.0, 120.0, 50.0, 20.0, 12.0, 6.0],
+    "ki": [160.0, 240.0, 100.0, 40.0, 24.0, 12.0],
+    "kd": [8.0, 14.0, 5.5, 1.5, 0.8, 0.35],
+}
+#: The home with the gripper: the kit's home moved (J2, J3, J4) so that the tool point, 10 cm farther out
+#: than the ball, stands 0.20 m above the table instead of 0.04, pointing down as at the kit's home.
+GRIPPER_HOME = (0.0008, 1.3981, 1.4677, 1.6696, -1.57, 0.0008)
+#: The tool point along the flange axis (m, flange frame).
+GRIPPER_TOOL_Z = GRIPPER_MOUNT_Z + GRIPPER_HOUSING_SIZE[2] + GRIPPER_FINGER_SIZE[2] + 0.002
+
+#: A command crosses the modules' Ethernet and their firmware's cycle: one cycle of the bus each way at
+#: 1 kHz (docs/feel.md).
+ACTUATION_DELAY_S = 0.002
+
+
+def spec(gripper: bool = False) -> ArmSpec:
+    """The kit as an :class:`~robots.arms.spec.ArmSpec`: the modules' gearbox armature and damping, their
+    springs, the bus's delay, the committed URDF: the ball on the flange, or (``gripper``) the gripper."""
+    return ArmSpec(
+        name="a2085_gripper" if gripper else "a2085",
+        label="hebi_a-2085-06",
+        joint_names=JOINT_NAMES,
+        home=GRIPPER_HOME if gripper else tuple(float(v) for v in HOME),
+        ee_frame=EE_FRAME,
+        tool_frame=TOOL_FRAME,
+        tool_radius=GRIPPER_TOOL_RADIUS if gripper else TOOL_TIP_RADIUS,
+        urdf=(GRIPPER_URDF_PATH if gripper else URDF_PATH).read_text(),
+        armature=tuple(a.armature for a in ACTUATORS),
+        damping=tuple(a.damping for a in ACTUATORS),
+        springs=SPRINGS,
+        actuation_delay_s=ACTUATION_DELAY_S,
+        gripper=GRIPPER if gripper else None,
+        controller={"torque": GRIPPER_TORQUE} if gripper else {},
     )

@@ -119,14 +119,34 @@ def _joint_reach(model: pin.Model, geoms) -> np.ndarray:
     return reach
 
 
+def srdf_link(model: pin.Model, frame: int, named: set[str]) -> str:
+    """The link the SRDF speaks for at ``frame``: its own if the SRDF names it, else that of the nearest
+    link it is fixed to that the SRDF names (a flange, a tool frame added to the description), stopping
+    at a moving joint, the root, or a frame that is its own parent (a joint Pinocchio's reduced model
+    locked, such as a gripper's finger, is left so)."""
+    start = frame
+    while model.frames[frame].name not in named:
+        parent = model.frames[frame].parentFrame
+        if model.frames[frame].type == pin.FrameType.JOINT or frame == 0 or parent == frame:
+            return model.frames[start].name
+        frame = parent
+    return model.frames[frame].name
+
+
 def self_collision_pairs(robot: RobotModel, min_joint_gap: int = 2) -> list[tuple[int, int]]:
-    """Robot geom index pairs whose bodies are at least ``min_joint_gap`` joints apart."""
+    """Robot geom index pairs whose bodies are at least ``min_joint_gap`` joints apart, less the link
+    pairs the arm's SRDF says never collide (:attr:`robots.arms.spec.ArmSpec.disabled_pairs`; a link it
+    does not name speaks through the link it is fixed to, :func:`srdf_link`)."""
     geoms = robot.collision_model.geometryObjects
+    disabled = robot.arm.disabled_pairs if robot.arm is not None else frozenset()
+    named = {name for pair in disabled for name in pair}
+    link = [srdf_link(robot.model, g.parentFrame, named) for g in geoms]
     return [
         (i, j)
         for i in range(len(geoms))
         for j in range(i + 1, len(geoms))
         if _joint_gap(robot.model, geoms[i].parentJoint, geoms[j].parentJoint) >= min_joint_gap
+        and frozenset((link[i], link[j])) not in disabled
     ]
 
 
@@ -167,7 +187,9 @@ class CollisionAvoidance:
 
         model = robot.model
         self.geometry_model = robot.collision_model.copy()
-        robot_geoms = list(self.geometry_model.geometryObjects)
+        # The robot geoms' joints and frames, copied: adding an obstacle may reallocate the vector that
+        # geometryObjects' elements refer into.
+        robot_geoms = [(g.parentJoint, g.parentFrame) for g in self.geometry_model.geometryObjects]
         tool_frame = model.getFrameId(robot.tool_frame) if model.existFrame(robot.tool_frame) else -1
         pairs = self_collision_pairs(robot, min_joint_gap) if self_collision else []
         for obstacle in obstacles:
@@ -175,9 +197,11 @@ class CollisionAvoidance:
             index = self.geometry_model.addGeometryObject(
                 pin.GeometryObject(f"obstacle:{obstacle.name}", 0, 0, placement, obstacle_shape(obstacle))
             )
-            for g, geom in enumerate(robot_geoms):
-                if geom.parentJoint == 0 or (obstacle.contact and geom.parentFrame == tool_frame):
+            for g, (joint, frame) in enumerate(robot_geoms):
+                if joint == 0 or (obstacle.contact and frame == tool_frame):
                     continue  # a fixed base geom cannot move away; the tool tip may touch a contact obstacle
+                if obstacle.mount and list(model.supports[joint]) == [0, 1]:
+                    continue  # turned by the first joint alone, it stands on its mount (Obstacle.mount)
                 pairs.append((g, index))
         if not pairs:
             raise ValueError("CollisionAvoidance: no collision pairs (no self-collision and no obstacles)")

@@ -100,6 +100,7 @@ class OracleController(TeleopController):
         self._following = False
         self._pose = Pose()
         self._no_clutch = MasterSample()
+        self._aux_to_force = self.gripper is None or not s.gripper.button
 
     # ------------------------------------------------------------------ lifecycle
     def reset(self, state: ArmState) -> None:
@@ -109,15 +110,15 @@ class OracleController(TeleopController):
 
         The IK then solves one discarded step from there and is reset again: its first call ever
         first-touches its memory, which cycle 0 would otherwise pay inside its period."""
-        self.reference.update(state.q)
+        self.ik_configuration.update(state.q)
         if all_finite(state.q):
             measured = self._tool_pose(self._anchor, state.q)
             self.output.tool_position[:] = measured.translation
             self.output.tool_rotation[:] = measured.rotation
         self.posture_task.set_target(state.q)
-        tool = self._tool_pose(self._anchor, self.reference.q)
+        tool = self._tool_pose(self._anchor, self.ik_configuration.q)
         self.pose_task.set_target(tool.translation, tool.rotation)
-        self.ik.solve(self.reference, self.dt)
+        self.ik.solve(self.ik_configuration, self.dt)
         self.ik.reset()
         self.joint_reference.reset(state.q)
         self.torque.reset()
@@ -127,6 +128,9 @@ class OracleController(TeleopController):
         self.retargeter.reset()
         self.force.reset()
         self.watchdog.reset()
+        if self.gripper is not None:
+            self.gripper.reset()
+            self.output.gripper[0] = 0.0
         self.mode = Mode.FOLLOW
         self._await_release = False
         self._heard_master = False
@@ -170,7 +174,7 @@ class OracleController(TeleopController):
             out.tool_rotation[:] = estimator.rotation
 
         # Retarget, anchored on the reference tool pose.
-        tool = self._tool_pose(self._anchor, self.reference.q)
+        tool = self._tool_pose(self._anchor, self.ik_configuration.q)
         self._pose.position[:] = tool.translation
         self._pose.rotation[:] = tool.rotation
         accepted = self.retargeter.counters.accepted
@@ -209,21 +213,21 @@ class OracleController(TeleopController):
         ik_ok = True
         if engaged:
             if not self._following:  # (re-)engaged: the IK starts from the held reference
-                self.reference.update(joint_reference.reference.q)
+                self.ik_configuration.update(joint_reference.reference.q)
                 self.ik.reset(joint_reference.reference.dq)
                 self._following = True
             self.pose_task.set_target(self.approach.position, self.approach.rotation)
             out.ik_target_position[:] = self.approach.position
             bounds = self.acceleration_limit.acceleration
-            self.torque.acceleration_bounds(self.reference.q, joint_reference.reference.dq, bounds)
+            self.torque.acceleration_bounds(self.ik_configuration.q, joint_reference.reference.dq, bounds)
             if self.settings.smoothing.acceleration_scale != 1.0:
                 bounds *= self.settings.smoothing.acceleration_scale
-            result = self.ik.solve(self.reference, self.dt)
+            result = self.ik.solve(self.ik_configuration, self.dt)
             ik_ok = result.status is IKStatus.SOLVED
             t_ik = clock()
             if ik_ok:
-                self.reference.integrate_inplace(result.v, self.dt)
-                reference = joint_reference.follow(self.reference.q, result.v)
+                self.ik_configuration.integrate_inplace(result.v, self.dt)
+                reference = joint_reference.follow(self.ik_configuration.q, result.v)
             else:
                 self.counters.ik_fallbacks += 1
             if not (ik_ok and reference.ok):
@@ -233,7 +237,7 @@ class OracleController(TeleopController):
             t_ik = clock()
         if not self._following:
             reference = joint_reference.brake(self.acceleration_limit.acceleration)
-            self.reference.update(reference.q)
+            self.ik_configuration.update(reference.q)
         out.acceleration_limit[:] = self.acceleration_limit.acceleration
         t_reference = clock()
         if not reference.ok:
@@ -248,12 +252,9 @@ class OracleController(TeleopController):
         if not (all_finite(state.q) and all_finite(state.dq)):
             self.counters.bad_states += 1
         command = out.command
-        if self.position_command:
-            command.tau[:] = self.torque.feedforward_effort(state.q, reference.dq, ddq)
-            command.q[:] = reference.q
-            command.dq[:] = reference.dq
-        else:
-            command.tau[:] = self.torque.compute(state.q, state.dq, reference.q, reference.dq, ddq)
+        self.torque.fill_command(
+            command, self.position_command, reference.q, reference.dq, ddq, state.q, state.dq
+        )
         if pressing and estimator.valid:  # τ += Jᵀ [−F n; 0]
             command.tau += estimator.jacobian.T @ self.contact_guard.press_wrench(out.tool_position)
             np.clip(command.tau, -self.limits.effort, self.limits.effort, out=command.tau)
@@ -265,8 +266,16 @@ class OracleController(TeleopController):
         out.wrench[:] = contact
         surface = self.contact_guard.surface
         buttons = sample.buttons if sample is not None else None
+        if self.gripper is not None:
+            out.gripper[0] = self.gripper.update(buttons if self.settings.gripper.button else None)
+            if self.gripper.opening:  # letting go: its weight and what the tool touched through it
+                self.estimator.payload.reset()
+                self.contact_guard.reset()
+                self.detector.reset()
+                self.torque.reset()
         normal = surface.normal if surface.active else None
-        out.master_force[:] = self.force.update(contact, self.dt, buttons, normal, touching)
+        force_buttons = buttons if self._aux_to_force else None
+        out.master_force[:] = self.force.update(contact, self.dt, force_buttons, normal, touching)
         plane = self.contact_guard.plane() if engaged else None
         if plane is not None:
             np.matmul(self.alignment.rotation.T, plane[1], out=out.surface_normal)
@@ -280,7 +289,7 @@ class OracleController(TeleopController):
         out.payload_estimate[1:] = estimator.payload.com
         t_reflect = clock()
 
-        out.flags[:] = (
+        out.flags[:] = (  # in Flag's order
             engaged,
             self.mode is Mode.HOLD,
             ik_ok,

@@ -5,16 +5,17 @@ controller (which the session's loop uses: its command drives the arm, its force
 oracle get the same master sample, arm state and time, and the largest difference of every output is kept.
 
 The joint reference's position, the master force, the measured tool pose, the targets, the wrench, the
-press force, the payload estimate, the touched plane and the flags agree to 1e-9, and so do the counters at
-the end. The reference's velocity and acceleration, and the torque through them, agree to the IK's own
-accuracy, not to 1e-9: the two sides take the same steps with the same library calls, but a few sums run in
-another order (numpy's BLAS, with fused multiply-adds, against Eigen's SSE2 in the 3×3 products of the
-approach law and the estimator's 6×6 solve: the pose target's rotation differs by 1e-21 from the first
-engaged cycle). proxqp solves the QP to eps_abs = 1e-8 (wbc/ik/differential.py), and where such an
-ulp moves a warm start across an iteration, v moves by up to that tolerance, and with it the next cycle's
-torque-feasible acceleration box. The difference does not accumulate — q_ref stays within 1e-9, since the
-IK closes a share of the error every step — but q̇_ref = v differs by up to 1e-7, q̈_ref = Δv/dt by up to
-2e-4 and the torque (M q̈_ref, K_D ė) by up to 1e-4 N·m over these runs: :data:`IK_ACCURACY` bounds them.
+press force, the payload estimate, the touched plane, the flags and the gripper's command agree to 1e-9,
+and so do the counters at the end. The reference's velocity and acceleration, and the torque through them,
+agree to the IK's own accuracy, not to 1e-9: the two sides take the same steps with the same library calls,
+but a few sums run in another order (numpy's BLAS, with fused multiply-adds, against Eigen's SSE2 in the
+3×3 products of the approach law and the estimator's 6×6 solve: the pose target's rotation differs by 1e-21
+from the first engaged cycle). proxqp solves the QP to eps_abs = 1e-8 (wbc/ik/differential.py), and where
+such an ulp moves a warm start across an iteration, v moves by up to that tolerance, and with it the next
+cycle's torque-feasible acceleration box. The difference does not accumulate — q_ref stays within 1e-9,
+since the IK closes a share of the error every step — but q̇_ref = v differs by up to 1e-7, q̈_ref = Δv/dt
+by up to 2e-4 and the torque (M q̈_ref, K_D ė) by up to 1e-4 N·m over these runs: :data:`IK_ACCURACY`
+bounds them.
 """
 
 from __future__ import annotations
@@ -33,9 +34,9 @@ from robots.interfaces import ArmState, MasterSample
 from robots.model import load_a2085
 from sim.scenario import Scenario
 from wbc.control import _cycle_kernel
-from wbc.control.controller import ControllerCounters, TeleopController
+from wbc.control.controller import ControllerCounters, Flag, TeleopController
 from wbc.control.settings import ControllerSettings
-from wbc.runtime import session
+from wbc.runtime import slave_station
 from wbc.runtime.session import run_sim
 
 #: How far the compiled cycle may be from the oracle in any output, any cycle.
@@ -54,7 +55,7 @@ COMPARED = (
     "master_force", "target_position", "target_rotation", "ik_target_position", "press_force",
     "operator_force",
     "master_position", "master_rotation", "tool_position", "tool_rotation", "wrench", "wrench_estimate",
-    "payload_estimate", "surface_normal", "surface_offset", "flags", "acceleration_limit",
+    "payload_estimate", "surface_normal", "surface_offset", "flags", "acceleration_limit", "gripper",
 )  # fmt: skip
 
 
@@ -86,6 +87,7 @@ class Lockstep:
         self.worst: dict[str, float] = {}
         self.cycles = 0
         self.engaged_cycles = self.touching_cycles = self.pressing_cycles = self.braking_cycles = 0
+        self.releasing_cycles = 0
 
     def __getattr__(self, name: str) -> object:
         return getattr(self.compiled, name)
@@ -106,7 +108,7 @@ class Lockstep:
         self._compare(
             "ddq_ref", self.compiled.joint_reference.reference.ddq, self.oracle.joint_reference.reference.ddq
         )
-        self._compare("q_ik", self.compiled.reference.q, self.oracle.reference.q)
+        self._compare("q_ik", self.compiled.ik_configuration.q, self.oracle.ik_configuration.q)
         self._compare("tau", out.command.tau, expected.command.tau)
         self._compare("command_q", out.command.q, expected.command.q)
         self._compare("command_dq", out.command.dq, expected.command.dq)
@@ -114,10 +116,11 @@ class Lockstep:
             self._compare(name, getattr(out, name), getattr(expected, name))
         self.cycles += 1
         flags = expected.flags
-        self.engaged_cycles += bool(flags[0])
-        self.touching_cycles += bool(flags[5])
+        self.engaged_cycles += bool(flags[Flag.ENGAGED])
+        self.touching_cycles += bool(flags[Flag.TOUCHING])
         self.pressing_cycles += expected.press_force[0] > 0
-        self.braking_cycles += not flags[0]
+        self.braking_cycles += not flags[Flag.ENGAGED]
+        self.releasing_cycles += self.oracle.gripper is not None and self.oracle.gripper.opening
         return out
 
     def _compare(self, name: str, got: np.ndarray, expected: np.ndarray) -> None:
@@ -138,7 +141,7 @@ def lockstep_run(patch: pytest.MonkeyPatch, scenario: dict, tmp: Path) -> Lockst
         made.append(Lockstep(TeleopController(*args, **kwargs), OracleController(*args, **kwargs)))
         return made[-1]
 
-    patch.setattr(session, "TeleopController", lockstep_controller)
+    patch.setattr(slave_station, "TeleopController", lockstep_controller)
     with without_plots():
         run_sim(Scenario.from_dict(scenario), tmp, fast=True)
     return made[0]
@@ -192,6 +195,35 @@ def test_compiled_cycle_follows_the_oracle_over_a_lossy_link_and_a_clamped_works
     with pytest.MonkeyPatch.context() as patch:
         run = lockstep_run(patch, scenario, tmp_path)
     assert run.compiled.counters.workspace_clamped > 0
+    assert_agrees(run)
+
+
+def test_compiled_cycle_follows_the_oracle_on_a_seven_joint_arm_letting_go_with_its_gripper(
+    tmp_path: Path,
+) -> None:
+    """The Panda (7 joints, its own torque gains from its data file) with its gripper: the second button
+    closes the fingers and opens them again, and while they open the cycle forgets the payload, the
+    guard, the detector and the torque layer's integral (the kernel's release); the button is the
+    gripper's, so force feedback is never toggled."""
+    press = {"pos_mm": [0, -20, -30], "rpy_deg": [0, 0, 0]}
+    waypoints = [
+        {"t": 0.0, "pos_mm": [0, 0, 0], "rpy_deg": [0, 0, 0], "buttons": 0},
+        {"t": 0.2, "pos_mm": [0, 0, 0], "rpy_deg": [0, 0, 0], "buttons": 1},
+        {"t": 0.8, **press, "buttons": 1},
+        {"t": 0.9, **press, "buttons": 3},
+        {"t": 1.0, **press, "buttons": 1},
+        {"t": 1.6, "pos_mm": [20, 0, -10], "rpy_deg": [0, 0, 0], "buttons": 1},
+        {"t": 1.7, "pos_mm": [20, 0, -10], "rpy_deg": [0, 0, 0], "buttons": 3},
+        {"t": 1.8, "pos_mm": [20, 0, -10], "rpy_deg": [0, 0, 0], "buttons": 1},
+    ]
+    scenario = {"duration": 2.6, "robot": {"model": "panda"}, "master": {"waypoints": waypoints}}
+    with pytest.MonkeyPatch.context() as patch:
+        run = lockstep_run(patch, scenario, tmp_path)
+    compiled = run.compiled
+    assert compiled.robot.nq == 7 and compiled.output.command.tau.shape == (7,)
+    assert run.releasing_cycles > 10 and run.engaged_cycles > 2000
+    assert run.worst["gripper"] == 0.0 and compiled.output.gripper[0] == 0.0  # closed, then open again
+    assert compiled.force.counters.toggles == 0 and compiled.force.enabled
     assert_agrees(run)
 
 

@@ -104,6 +104,7 @@ class CycleKernel {
     tool_ = s["tool_frame"].cast<int>();
     dt_ = s["dt"].cast<double>();
     position_command_ = s["position_command"].cast<bool>();
+    aux_to_force_ = s["aux_to_force"].cast<bool>();
 
     // Retarget: the alignment, the gate's bounds.
     const Vector alignment = vector(s, "rotation", 9);
@@ -227,17 +228,29 @@ class CycleKernel {
   }
 
   /// One cycle with a master sample (MasterSample's fields) and the measured arm state (ArmState's).
+  /// ``releasing``: the gripper opens this cycle (GripperCommand.opening), so whatever it held is let go of —
+  /// the payload estimate, the contact guard, the detector and the torque layer's integral start afresh
+  /// (release()), after this cycle's command and before its force reflection.
   void step(double t, int buttons, const Array& position, const Array& rotation, const Array& joint_angles,
             const Array& surface_force, const Array& q, const Array& dq, const Array& tau, const Array& wrench,
-            double now) {
+            double now, bool releasing) {
     Sample sample{t, buttons, values(position, 3, "sample.position"), values(rotation, 9, "sample.rotation"),
                   values(joint_angles, 3, "sample.joint_angles"), values(surface_force, 1, "sample.surface_force")[0]};
-    cycle(&sample, q, dq, tau, wrench, now);
+    cycle(&sample, q, dq, tau, wrench, now, releasing);
   }
 
-  /// One cycle without a new master sample.
-  void idle(const Array& q, const Array& dq, const Array& tau, const Array& wrench, double now) {
-    cycle(nullptr, q, dq, tau, wrench, now);
+  /// One cycle without a new master sample (``releasing`` as for step).
+  void idle(const Array& q, const Array& dq, const Array& tau, const Array& wrench, double now, bool releasing) {
+    cycle(nullptr, q, dq, tau, wrench, now, releasing);
+  }
+
+  /// Let go of what the gripper held: forget the payload's estimate (weighed afresh from here), the touched
+  /// surface and the press, the detector's touch, and the torque layer's integral and last-good memory.
+  void release() {
+    estimator_.payload.reset();
+    guard_.reset();
+    detector_.reset();
+    torque_->reset();
   }
 
   int mode() const { return mode_; }
@@ -435,7 +448,7 @@ class CycleKernel {
   }
 
   void cycle(Sample* sample, const Array& q_in, const Array& dq_in, const Array& tau_in, const Array& wrench_in,
-             double now) {
+             double now, bool releasing) {
     const Clock::time_point start = Clock::now();
     q_ = Eigen::Map<const Vector>(values(q_in, n_, "state.q"), n_);
     dq_ = Eigen::Map<const Vector>(values(dq_in, n_, "state.dq"), n_);
@@ -556,9 +569,10 @@ class CycleKernel {
 
     // Force reflection of the measured contact; the touched plane for the master's own rendering.
     Eigen::Map<Vector6>{wrench_} = contact;
+    if (releasing) release();
     const double* normal = guard_.surface.active ? guard_.surface.normal.data() : nullptr;
-    const double* force = force_.update(contact.data(), dt_, sample != nullptr ? sample->buttons : -1, normal,
-                                        touching);
+    const int force_buttons = sample != nullptr && aux_to_force_ ? sample->buttons : -1;  // the gripper's else
+    const double* force = force_.update(contact.data(), dt_, force_buttons, normal, touching);
     std::copy_n(force, 3, master_force_);
     const Vector3 *plane_point = nullptr, *plane_normal = nullptr;
     if (engaged && guard_.plane(plane_point, plane_normal)) {
@@ -612,7 +626,7 @@ class CycleKernel {
   pin::Data anchor_;
   int n_ = 0, tool_ = 0;
   double dt_ = 0.0;
-  bool position_command_ = false;
+  bool position_command_ = false, aux_to_force_ = true;
 
   mat3::Mat3 alignment_{}, rotation_t_{}, slave_r0_{};
   std::array<double, 18> anchor_values_{};
@@ -711,9 +725,10 @@ PYBIND11_MODULE(_cycle_kernel, m) {
       .def("reset", &CycleKernel::reset, py::arg("q"), py::arg("dq"))
       .def("step", &CycleKernel::step, py::arg("t"), py::arg("buttons"), py::arg("position"), py::arg("rotation"),
            py::arg("joint_angles"), py::arg("surface_force"), py::arg("q"), py::arg("dq"), py::arg("tau"),
-           py::arg("wrench"), py::arg("now"))
+           py::arg("wrench"), py::arg("now"), py::arg("releasing") = false)
       .def("idle", &CycleKernel::idle, py::arg("q"), py::arg("dq"), py::arg("tau"), py::arg("wrench"),
-           py::arg("now"))
+           py::arg("now"), py::arg("releasing") = false)
+      .def("release", &CycleKernel::release)
       .def_property_readonly("mode", &CycleKernel::mode)
       .def_property_readonly("force_scale", &CycleKernel::force_scale)
       .def_property_readonly("force_scale_goal", &CycleKernel::force_scale_goal)

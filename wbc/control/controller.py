@@ -20,17 +20,20 @@ nothing raises into the loop.
 Contact is what the arm measures, every cycle, engaged or not: the momentum observer's residual as a
 wrench at the tool, less the payload it estimates while nothing touches (:mod:`wbc.control.
 reflection`), or the wrist sensor's reading where the arm has one; the detector says when the tool
-touches and the touched plane follows (:mod:`wbc.control.touch`). The guard presses that plane with
-the operator's force (:mod:`wbc.control.contact_guard`), the master renders it (the plane goes out
-in the cycle's :attr:`CycleOutput.surface_normal` and :attr:`CycleOutput.surface_offset`, in the
-stylus's coordinates), and the estimated payload joins the torque layer's model.
+touches and the touched plane follows (:mod:`wbc.control.touch`); while a gripper opens, the controller
+forgets the weight it held and the plane it touched through it, and weighs the tool afresh once open.
+The guard presses that plane with the operator's force (:mod:`wbc.control.contact_guard`), the master
+renders it (the plane goes out in the cycle's :attr:`CycleOutput.surface_normal` and
+:attr:`CycleOutput.surface_offset`, in the stylus's coordinates), and the estimated payload joins the
+torque layer's model.
 
 The cycle is one call of ``wbc.control._cycle_kernel`` (wbc/control/_cycle_kernel.cpp, bound by
 :mod:`wbc.control.cycle`) over the output's arrays, bound once: it steps the very IK and torque kernels
 this controller's :class:`~wbc.ik.native.NativeIK` and :class:`~wbc.control.torque.TorqueController` built,
-so nothing in Python runs per cycle but the call. The stages it runs are written out in Python in their
-own modules (the equations, and the test oracle ``tests/oracle_cycle.py``, to which ``tests/
-test_cycle_kernel.py`` holds the kernel cycle by cycle); docs/architecture.md draws the map. A task of
+so nothing in Python runs per cycle but the call (and, on an arm with a gripper, its command,
+:mod:`retarget.gripper`, whose opening the call is told of). The stages it runs are written out in
+Python in their own modules (the equations, and the test oracle ``tests/oracle_cycle.py``, to which
+``tests/test_cycle_kernel.py`` holds the kernel cycle by cycle); docs/architecture.md draws the map. A task of
 your own joins a :class:`~wbc.ik.native.NativeIK` through its Python hook, a slower path this cycle does
 not take.
 """
@@ -45,6 +48,7 @@ import numpy as np
 import pinocchio as pin
 
 from retarget import FrameAlignment, OrientationMode
+from retarget.gripper import GripperCommand
 from robots.configuration import Configuration
 from robots.interfaces import ArmCommand, ArmState, MasterSample
 from robots.model import RobotModel
@@ -68,6 +72,18 @@ from wbc.ik.native import NativeIK
 STAGES = ("retarget", "ik", "reference", "torque", "reflect")
 #: Every so many cycles the torque layer takes the payload's newest estimate into its model.
 PAYLOAD_EVERY = 10
+
+
+class Flag(enum.IntEnum):
+    """The cycle's yes/no outputs by name: each one's index in :attr:`CycleOutput.flags` (1 yes, 0 no).
+    The log records them under these names in lower case, but for ``reference_ok``."""
+
+    ENGAGED = 0  #: the clutch is engaged and the controller follows the master
+    HOLD = 1  #: the watchdog holds the arm (the master went silent)
+    IK_OK = 2  #: the IK solved this cycle's step
+    REFERENCE_OK = 3  #: the joint reference took this cycle's step
+    GOVERNED = 4  #: the approach to a declared contact obstacle was slowed
+    TOUCHING = 5  #: the tool touches something, as measured
 
 
 class Mode(enum.IntEnum):
@@ -117,17 +133,34 @@ class CycleOutput:
     #: The plane the tool touches, n·x = w in the stylus's coordinates (Touch frame; zero normal: none).
     surface_normal: np.ndarray = field(default_factory=lambda: np.zeros(3))
     surface_offset: np.ndarray = field(default_factory=lambda: np.zeros(1))
-    #: engaged, hold, IK ok, reference ok, approach governed near a contact obstacle, tool touching
-    flags: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    #: The cycle's flags, indexed by :class:`Flag` (:meth:`flag` gives one by name).
+    flags: np.ndarray = field(default_factory=lambda: np.zeros(len(Flag)))
     #: The accelerations the modules' torque allows at the reference's state this cycle (rad/s²).
     acceleration_limit: np.ndarray = field(default_factory=lambda: np.zeros(6))
     compute_us: np.ndarray = field(default_factory=lambda: np.zeros(1))
     #: Time in each stage (µs): retarget, IK, joint reference, torque layer, force reflection.
     stage_us: np.ndarray = field(default_factory=lambda: np.zeros(len(STAGES)))
 
+    #: The gripper's command, 0 open to 1 closed (NaN: the arm has none), as in ``command.gripper``.
+    gripper: np.ndarray = field(default_factory=lambda: np.full(1, np.nan))
+
+    def flag(self, which: Flag) -> np.ndarray:
+        """Flag ``which`` as a one-element view into :attr:`flags`: a live buffer to record or show."""
+        return self.flags[which : which + 1]
+
     @property
     def engaged(self) -> bool:
-        return bool(self.flags[0])
+        return bool(self.flags[Flag.ENGAGED])
+
+    @classmethod
+    def for_joints(cls, n: int) -> CycleOutput:
+        """An output for an arm of ``n`` joints (the command's gripper entry is :attr:`gripper`)."""
+        out = cls(
+            command=ArmCommand(tau=np.zeros(n), q=np.full(n, np.nan), dq=np.full(n, np.nan)),
+            acceleration_limit=np.zeros(n),
+        )
+        out.command.gripper = out.gripper
+        return out
 
 
 class TeleopController:
@@ -156,7 +189,8 @@ class TeleopController:
             position_scale=s.retarget.position_scale,
             orientation_mode=OrientationMode[s.retarget.orientation_mode.upper()],
         )
-        self.reference = Configuration(robot)
+        #: The IK's own configuration, q_ik (the joint reference q_ref is :attr:`joint_reference`'s).
+        self.ik_configuration = Configuration(robot)
         # Tool-frame kinematics of q_ik at reset (the cycle's own are the kernel's).
         self._anchor = robot.model.createData()
         self._tool = robot.frame_id(robot.tool_frame)
@@ -179,7 +213,7 @@ class TeleopController:
             )
         self.acceleration_limit = AccelerationLimit(limits)
         self.ik = NativeIK(
-            self.reference,
+            self.ik_configuration,
             [self.pose_task, self.posture_task, DampingTask(1e-6)],
             limits=[VelocityLimit(limits), ConfigurationLimit(limits), self.acceleration_limit],
             collision=collision,
@@ -187,11 +221,14 @@ class TeleopController:
         brake_jerk_time = BRAKE_JERK_TIME / s.smoothing.jerk_scale
         self._joint_reference = JointReference(s.dt, limits, brake_jerk_time)
         self.torque = TorqueController(robot, s.torque, dt=s.dt)
-        self.output = out = CycleOutput()
+        self.output = out = CycleOutput.for_joints(robot.nq)
+        gripper = robot.arm.gripper if robot.arm is not None else None
+        #: The gripper's command (None: the arm has none); it takes the second button when configured.
+        self.gripper = GripperCommand(gripper, s.dt, s.gripper.mode) if gripper is not None else None
         reference = self._joint_reference.reference
         # The pose task's buffers are the kernel's to fill each cycle; they hold a target before they are
         # handed out.
-        tool = self._tool_pose(self._anchor, self.reference.q)
+        tool = self._tool_pose(self._anchor, self.ik_configuration.q)
         self.pose_task.set_target(tool.translation, tool.rotation)
         pose_position, pose_rotation_t = self.pose_task.writable_target_buffers()
         buffers = {name: getattr(out, name) for name in _OUTPUT_BUFFERS}
@@ -199,7 +236,7 @@ class TeleopController:
             command_tau=out.command.tau,
             command_q=out.command.q,
             command_dq=out.command.dq,
-            reference_q=self.reference.writable_q(),
+            reference_q=self.ik_configuration.writable_q(),
             joint_q=reference.q,
             joint_dq=reference.dq,
             joint_ddq=reference.ddq,
@@ -216,6 +253,7 @@ class TeleopController:
             limits=limits,
             brake_jerk_time=brake_jerk_time,
             position_command=position_command,
+            aux_to_force=self.gripper is None or not s.gripper.button,
             declared_payload=robot.payload.parameters() if robot.payload is not None else np.zeros(4),
             obstacles=obstacles,
             ik_kernel=self.ik.kernel,
@@ -260,22 +298,32 @@ class TeleopController:
 
         The IK then solves one discarded step from there and is reset again: its first call ever
         first-touches its memory, which cycle 0 would otherwise pay inside its period."""
-        self.reference.update(state.q)
+        self.ik_configuration.update(state.q)
         self.posture_task.set_target(state.q)
-        tool = self._tool_pose(self._anchor, self.reference.q)
+        tool = self._tool_pose(self._anchor, self.ik_configuration.q)
         self.pose_task.set_target(tool.translation, tool.rotation)
-        self.ik.solve(self.reference, self.dt)
+        self.ik.solve(self.ik_configuration, self.dt)
         self.ik.reset()
         self.torque.reset()
         self._kernel.reset(state.q, state.dq)
+        if self.gripper is not None:
+            self.gripper.reset()
+            self.output.gripper[0] = 0.0
 
     # ------------------------------------------------------------------ the cycle
     def step(self, sample: MasterSample | None, state: ArmState, now: float) -> CycleOutput:
         """One cycle. ``sample`` is the newest valid master sample received since the last cycle (None
         if none arrived), ``state`` the measured arm state, ``now`` the loop's monotonic time (s).
-        One call of the compiled cycle (module docstring), which refills :attr:`output`."""
+        One call of the compiled cycle (module docstring), which refills :attr:`output`; the gripper's
+        command, where the arm has one, is set beside it, and while it opens the call lets go of what it
+        held (the kernel's ``release``)."""
+        releasing = False
+        if self.gripper is not None:
+            buttons = sample.buttons if sample is not None and self.settings.gripper.button else None
+            self.output.gripper[0] = self.gripper.update(buttons)
+            releasing = self.gripper.opening
         if sample is None:
-            self._kernel.idle(state.q, state.dq, state.tau, state.wrench, now)
+            self._kernel.idle(state.q, state.dq, state.tau, state.wrench, now, releasing)
         else:
             self._kernel.step(
                 sample.t,
@@ -289,8 +337,9 @@ class TeleopController:
                 state.tau,
                 state.wrench,
                 now,
+                releasing,
             )
-        self.reference.moved()
+        self.ik_configuration.moved()
         return self.output
 
     def _tool_pose(self, data: pin.Data, q: np.ndarray) -> pin.SE3:

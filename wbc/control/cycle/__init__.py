@@ -47,6 +47,7 @@ def build_cycle(
     limits: JointLimits,
     brake_jerk_time: float,
     position_command: bool,
+    aux_to_force: bool,
     declared_payload: np.ndarray,
     obstacles: Sequence[Obstacle],
     ik_kernel: object,
@@ -54,7 +55,8 @@ def build_cycle(
     buffers: dict[str, np.ndarray],
 ) -> _cycle_kernel.CycleKernel:
     """The kernel of one controller: its settings tree and the parts it was built with, the IK's and the
-    torque layer's kernels, and the arrays the cycle writes (by name: the output's fields, the reference
+    torque layer's kernels, whether the second button toggles force feedback (``aux_to_force``; not where a
+    gripper takes it), and the arrays the cycle writes (by name: the output's fields, the reference
     configuration's q, the joint reference's q, q̇, q̈, the IK's acceleration limit and pose target).
     ValueError on the settings the Python stages refuse (it builds them to ask)."""
     s = settings
@@ -69,6 +71,7 @@ def build_cycle(
         "dt": s.dt,
         "tool_frame": tool_frame,
         "position_command": position_command,
+        "aux_to_force": aux_to_force,
         "rotation": alignment.rotation.ravel(),
         "position_scale": alignment.position_scale,
         "orientation_mode": int(MODES[alignment.orientation_mode]),
