@@ -1,7 +1,7 @@
 """One control cycle of the teleoperation slave, top to bottom, in one compiled call.
 
-    master sample ─► retarget ─► IK (QP) ─► smooth (ruckig) ─► torque layer ─► command
-                                                               contact wrench ─► force for the master
+    master sample ─► retarget ─► IK (QP) ─► joint reference ─► torque layer ─► command
+                                                           contact wrench ─► force for the master
 
 The IK integrates its own reference configuration q_ik (never the measured q: a tool pressed
 against a wall must keep pushing), and while the operator drives the arm that state *is* the joint
