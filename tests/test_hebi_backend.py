@@ -310,8 +310,9 @@ def test_missing_hebi_names_the_extra(monkeypatch):
 
 def test_a_gripper_module_is_driven_like_hebi_arms_gripper_and_lapses_with_the_arm():
     """The command's gripper entry g becomes the gripper module's effort g·close + (1 − g)·open (as
-    ``hebi.arm.Gripper``), clamped to [0, 1]; NaN sends it nothing, and its group takes the arm's
-    command lifetime (the imitation group echoes each command as its feedback)."""
+    ``hebi.arm.Gripper``), clamped to [0, 1]; a NaN entry (a park's command) keeps the last one going
+    out, and its group takes the arm's command lifetime (the imitation group echoes each command as its
+    feedback)."""
     spool = imitation_group(1)
     backend = HebiBackend(
         imitation_group(),
@@ -338,10 +339,13 @@ def test_a_gripper_module_is_driven_like_hebi_arms_gripper_and_lapses_with_the_a
         assert effort_after(0.25) == pytest.approx(0.25 * -5.0 + 0.75 * 1.0, abs=F32)
         assert effort_after(7.0) == pytest.approx(-5.0, abs=F32)  # clamped: never past closed
         assert effort_after(-1.0) == pytest.approx(1.0, abs=F32)
-        sent = backend.gripper.state
+        sends = []
+        send = backend.gripper.send
+        backend.gripper.send = lambda: sends.append(backend.gripper.state) or send()
         command.gripper[0] = np.nan
-        backend.write(command)
-        assert backend.gripper.state == sent  # NaN: no gripper command
+        for _ in range(3):  # NaN (a park's command): the last gripper command goes out with each
+            backend.write(command)
+        assert sends == [0.0, 0.0, 0.0]
         assert np.isnan(backend.read().gripper[0])  # its opening is not measured
     finally:
         backend.close()

@@ -24,8 +24,9 @@ arm driven.
 
 A gripper (the A-2085-06G's, or any one-module gripper of the same family) is driven the way
 ``hebi.arm.Gripper`` drives it: the command's ``gripper`` entry g (0 open to 1 closed) becomes the
-module's effort g·close + (1 − g)·open, sent each cycle that gives one (NaN: none), so that it too
-lapses after the command lifetime. Its opening is not measured (``ArmState.gripper`` stays NaN): the
+module's effort g·close + (1 − g)·open. Once commanded, the newest effort goes with every arm command
+(a NaN entry, as parking's commands carry, keeps it), so a grasp holds while the arm is driven and
+lapses with it, after the command lifetime. Its opening is not measured (``ArmState.gripper`` stays NaN): the
 spool's angle maps to finger travel only through the gripper's own calibration.
 
 hebi-py is imported lazily: the package works without the ``hebi`` extra, and using this module
@@ -155,6 +156,7 @@ class HebiBackend:
         self._closed = False
         self.counters = HebiCounters()
         self._gripper_group = gripper_group
+        self._gripper_commanded = False
         #: The gripper, driven as ``hebi.arm`` drives one (None: the arm has none).
         self.gripper = None
         if gripper_group is not None:
@@ -317,11 +319,14 @@ class HebiBackend:
         cmd.effort = command.tau
         if not self._group.send_command(cmd):
             self.counters.send_failures += 1
+        if self.gripper is None:
+            return
         closing = float(command.gripper[0])
-        if self.gripper is not None and math.isfinite(closing):
+        if math.isfinite(closing):
             self.gripper.update(min(max(closing, 0.0), 1.0))
-            if not self.gripper.send():
-                self.counters.send_failures += 1
+            self._gripper_commanded = True
+        if self._gripper_commanded and not self.gripper.send():
+            self.counters.send_failures += 1
 
     def load_gains(self, path: str | Path = GAINS_FILE, timeout_ms: int = 500) -> Any:
         """Read a HEBI gains XML file (``GroupCommand.read_gains``) and send it with acknowledgement.
