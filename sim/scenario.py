@@ -471,12 +471,7 @@ def parse_objects(data: Any, start: np.ndarray | None = None) -> tuple[SceneObje
         label = entry["name"]
         if not isinstance(label, str) or not label or label in {o.name for o in objects}:
             raise ScenarioError(f"{name}.name must be a non-empty string no other object has, got {label!r}")
-        shape = entry["type"]
-        if shape not in OBJECT_SHAPES:
-            raise ScenarioError(f"{name}.type must be one of {sorted(OBJECT_SHAPES)}, got {shape!r}")
-        size = _vector(entry["size"], f"{name}.size", OBJECT_SHAPES[shape])
-        if any(v <= 0 for v in size):
-            raise ScenarioError(f"{name}.size must be positive (m), got {list(size)}")
+        shape, size = _shape_and_size(entry, name, OBJECT_SHAPES)
         mass = _number(entry["mass_kg"], f"{name}.mass_kg", minimum=0.0, strict=True)
         if mass > MAX_PAYLOAD_KG:
             raise ScenarioError(f"{name}.mass_kg must be ≤ {MAX_PAYLOAD_KG:.0f} kg, got {mass}")
@@ -514,12 +509,7 @@ def parse_obstacles(data: Any, start: np.ndarray | None = None) -> tuple[Obstacl
         if label in names:
             raise ScenarioError(f"{name}.name {label!r} is used by an earlier obstacle")
         names.add(label)
-        shape = entry["type"]
-        if shape not in _SHAPE_SIZES:
-            raise ScenarioError(f"{name}.type must be one of {sorted(_SHAPE_SIZES)}, got {shape!r}")
-        size = _vector(entry["size"], f"{name}.size", _SHAPE_SIZES[shape])
-        if any(v <= 0 for v in size):
-            raise ScenarioError(f"{name}.size must be positive (m), got {list(size)}")
+        shape, size = _shape_and_size(entry, name, _SHAPE_SIZES)
         contact = _flag(entry.get("contact", False), f"{name}.contact")
         known = _flag(entry.get("known", True), f"{name}.known")
         offset = _vector(entry.get("model_offset", [0.0, 0.0, 0.0]), f"{name}.model_offset", 3)
@@ -580,6 +570,18 @@ def _number(value: Any, name: str, minimum: float | None = None, strict: bool = 
     if minimum is not None and (value <= minimum if strict else value < minimum):
         raise ScenarioError(f"{name} must be {'>' if strict else '≥'} {minimum}, got {value}")
     return float(value)
+
+
+def _shape_and_size(entry: dict[str, Any], name: str, sizes: dict[str, int]) -> tuple[str, tuple[float, ...]]:
+    """``entry``'s ``type``, one of ``sizes`` (shape → its number of size values), and its positive
+    ``size`` (m); ScenarioError naming ``name``'s field."""
+    shape = entry["type"]
+    if shape not in sizes:
+        raise ScenarioError(f"{name}.type must be one of {sorted(sizes)}, got {shape!r}")
+    size = _vector(entry["size"], f"{name}.size", sizes[shape])
+    if any(v <= 0 for v in size):
+        raise ScenarioError(f"{name}.size must be positive (m), got {list(size)}")
+    return shape, size
 
 
 def _vector(value: Any, name: str, n: int) -> tuple[float, ...]:

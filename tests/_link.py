@@ -1,16 +1,43 @@
-"""Helpers shared by the link tests: opening a session between two real link ends, waiting for
-datagrams the kernel has yet to deliver, and for another process to bind its port."""
+"""Helpers shared by the link tests: a clock set by hand, resealing an edited packet, opening a session
+between two real link ends, waiting for datagrams the kernel has yet to deliver, and for another
+process to bind its port."""
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import select
+import struct
 import time
+import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
 
 #: How long the helpers wait before they call it a hang (s). A bound on a failure, not a figure: on a
 #: busy machine the wait may take long, and it ends as soon as its condition holds.
 HANG_S = 30.0
+#: The HMAC tag's length at the end of a keyed packet (bytes).
+TAG = 16
+
+
+class FakeClock:
+    """A clock the test sets by hand (seconds)."""
+
+    def __init__(self, t: float = 100.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def reseal(data: bytearray, key: bytes | None, sign: bool = True) -> bytearray:
+    """Recompute the trailing CRC32 of an edited packet with the standard library, and with ``key`` its
+    HMAC tag too — or, ``sign`` false, leave the old tag, as an attacker without the key can."""
+    crc_offset = len(data) - 4 - (TAG if key else 0)
+    struct.pack_into("<I", data, crc_offset, zlib.crc32(data[:crc_offset]))
+    if key and sign:
+        data[crc_offset + 4 :] = hmac.new(key, data[: crc_offset + 4], hashlib.sha256).digest()[:TAG]
+    return data
 
 
 def handshake(master, slave, timeout: float = HANG_S) -> None:

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import socket
+from collections.abc import Callable, Iterator
 
 import pytest
 from _cli import Finished, run_teleop
@@ -21,3 +22,13 @@ def teleop(monkeypatch: pytest.MonkeyPatch) -> Callable[..., Finished]:
         return run_teleop(*argv)
 
     return run
+
+
+@pytest.fixture
+def raw() -> Iterator[socket.socket]:
+    """A plain UDP socket on loopback, another address than any link end's: to throw arbitrary datagrams
+    at a link, as any local process can."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    yield sock
+    sock.close()

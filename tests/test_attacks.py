@@ -13,7 +13,7 @@ import socket
 import time
 
 import pytest
-from _link import handshake
+from _link import FakeClock, handshake
 
 from robots.interfaces import BUTTON_CLUTCH, MasterSample
 from wbc.cli import main
@@ -25,27 +25,10 @@ from wbc.link.udp import UdpLink
 KEY = b"0123456789abcdef-shared-key"
 
 
-class FakeClock:
-    def __init__(self, t: float = 100.0) -> None:
-        self.t = t
-
-    def __call__(self) -> float:
-        return self.t
-
-
 def sample(i: int) -> MasterSample:
     s = MasterSample(buttons=BUTTON_CLUTCH)
     s.position[:] = [1e-3 * i, 0.0, 0.05]
     return s
-
-
-@pytest.fixture
-def raw():
-    """A socket of another local process: another address than the master's."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
-    yield sock
-    sock.close()
 
 
 def poll_until(end, condition, polls: int = 10_000) -> None:

@@ -6,18 +6,15 @@ independent model of the receiver predicts, reason by reason.
 
 from __future__ import annotations
 
-import hashlib
-import hmac
 import json
 import math
-import socket
 import statistics
 import struct
 import time
 import zlib
 
 import pytest
-from _link import delivered, handshake
+from _link import FakeClock, delivered, handshake, reseal
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -38,16 +35,6 @@ from wbc.link.udp import AgeCheck, LinkProtocol, UdpLink, sequence_delta
 KEY = b"0123456789abcdef-shared-key"
 OTHER_KEY = b"fedcba9876543210-other-key!"
 M = 2**32
-
-
-class FakeClock:
-    """A clock the test sets by hand (seconds)."""
-
-    def __init__(self, t: float = 100.0) -> None:
-        self.t = t
-
-    def __call__(self) -> float:
-        return self.t
 
 
 def sample(i: int) -> MasterSample:
@@ -72,24 +59,6 @@ def poll_until(link, received: int, timeout: float = 2.0) -> list:
         if link.counters.received >= received:
             return got
         assert time.monotonic() < deadline, f"only {link.counters.received} of {received} datagrams arrived"
-
-
-@pytest.fixture
-def raw():
-    """A plain UDP socket on loopback to throw arbitrary datagrams at a link."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
-    yield sock
-    sock.close()
-
-
-def reseal(data: bytearray, key: bytes | None) -> bytearray:
-    """Recompute the trailing CRC32 (and HMAC tag) of a modified packet, with the standard library."""
-    crc_offset = len(data) - 4 - (16 if key else 0)
-    struct.pack_into("<I", data, crc_offset, zlib.crc32(data[:crc_offset]))
-    if key:
-        data[crc_offset + 4 :] = hmac.new(key, data[: crc_offset + 4], hashlib.sha256).digest()[:16]
-    return data
 
 
 def expected_reason(data: bytes, size: int, key: bytes | None, session: int | None = None) -> RejectReason:

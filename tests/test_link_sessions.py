@@ -9,14 +9,12 @@ test sends from the master end's own socket).
 from __future__ import annotations
 
 import math
-import socket
 import struct
 import time
-import zlib
 
 import numpy as np
 import pytest
-from _link import handshake
+from _link import FakeClock, handshake, reseal
 
 from robots.interfaces import BUTTON_CLUTCH, MasterSample
 from wbc.link.endpoint import AgeCheck
@@ -26,14 +24,6 @@ from wbc.runtime.master_station import MasterStation
 
 KEY = b"0123456789abcdef-shared-key"
 MODES = [AgeCheck.SAME_HOST, AgeCheck.ECHO]
-
-
-class FakeClock:
-    def __init__(self, t: float = 100.0) -> None:
-        self.t = t
-
-    def __call__(self) -> float:
-        return self.t
 
 
 def sample(i: int, buttons: int = BUTTON_CLUTCH) -> MasterSample:
@@ -65,21 +55,6 @@ def exchange(master, slave, clock: FakeClock | None, cycles: int, start: int = 0
         slave.send(SlaveFeedback())
         drain(master, 0.002)
     return accepted
-
-
-@pytest.fixture
-def raw():
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
-    yield sock
-    sock.close()
-
-
-def reseal(data: bytearray, key: bytes | None) -> bytes:
-    """Fix the CRC after an edit, as an attacker without ``key`` can (the tag stays the old one)."""
-    crc_offset = len(data) - 4 - (16 if key else 0)
-    struct.pack_into("<I", data, crc_offset, zlib.crc32(data[:crc_offset]))
-    return bytes(data)
 
 
 @pytest.mark.parametrize("mode", MODES)
@@ -142,7 +117,7 @@ def test_packets_of_another_session_are_refused_even_from_the_masters_address(mo
         assert drain(slave) == [] and slave.counters.rejected[RejectReason.SESSION] == 3
         relabelled = bytearray(old[0])
         struct.pack_into("<Q", relabelled, 8, slave.session.id)
-        master.send_bytes(reseal(relabelled, key))
+        master.send_bytes(bytes(reseal(relabelled, key, sign=False)))
         got = drain(slave)
         if keyed:
             assert got == [] and slave.counters.rejected[RejectReason.AUTH] == 1

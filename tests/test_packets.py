@@ -14,6 +14,7 @@ import zlib
 
 import numpy as np
 import pytest
+from _link import TAG, reseal
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -34,7 +35,6 @@ from wbc.link.packets import (
 KEY = b"0123456789abcdef-shared-key"
 OTHER_KEY = b"fedcba9876543210-other-key!"
 HEADER_SIZE = 40
-TAG = 16
 
 finite = st.floats(allow_nan=False, allow_infinity=False)
 u32 = st.integers(0, 2**32 - 1)
@@ -95,15 +95,6 @@ headers = st.tuples(u32, finite, finite, finite)
 
 def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
     return a.shape == b.shape and a.tobytes() == b.tobytes()
-
-
-def reseal(data: bytearray, key: bytes | None) -> bytearray:
-    """Recompute the trailing CRC32 (and HMAC tag) of a modified packet, with the standard library."""
-    crc_offset = len(data) - 4 - (TAG if key else 0)
-    struct.pack_into("<I", data, crc_offset, zlib.crc32(data[:crc_offset]))
-    if key:
-        data[crc_offset + 4 :] = hmac.new(key, data[: crc_offset + 4], hashlib.sha256).digest()[:TAG]
-    return data
 
 
 def valid_packet(key: bytes | None = None, seq: int = 7) -> bytearray:
