@@ -21,7 +21,8 @@ compiled QP, once per solve; override :meth:`Task.fill_weighted_rows` only to wr
 faster. See ``examples/custom_task.py``.
 
 Every change of a task's cost, gain or damping moves its own :attr:`Task.revision`, so a solver that
-holds copies of them re-sends that task's only.
+holds copies of them re-sends that task's only, and the class-wide :attr:`Task.weight_changes`, so
+that it need not look at each task while none changed.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ import numpy as np
 import pinocchio as pin
 
 from robots.configuration import Configuration
-from robots.numerics.rotations import rotation_defect
+from robots.numerics.rotations import ROTATION_TOLERANCE, rotation_defect
 
 
 def check_cost(cost: float | np.ndarray, dim: int, name: str) -> np.ndarray:
@@ -64,11 +65,12 @@ def check_non_negative(value: float, name: str) -> float:
 
 def check_rotation(rotation: np.ndarray, name: str = "rotation") -> np.ndarray:
     """``rotation`` as a 3×3 float array; ValueError unless it is finite, orthonormal (every entry of
-    RᵀR − I within 1e-6) and has det +1. Checked on Python floats: a target arrives every cycle."""
+    RᵀR − I within ``ROTATION_TOLERANCE``) and has det +1. Checked on Python floats: a target
+    arrives every cycle."""
     rotation = np.asarray(rotation, dtype=float)
     if rotation.shape != (3, 3):
         raise ValueError(f"{name} must be a 3×3 matrix, got shape {rotation.shape}")
-    if not rotation_defect(rotation) <= 1e-6:
+    if not rotation_defect(rotation) <= ROTATION_TOLERANCE:
         raise ValueError(f"{name} must be a finite rotation matrix (orthonormal, det +1), got {rotation}")
     return rotation
 
@@ -80,6 +82,9 @@ class Task:
     the error removed per step (1 = dead-beat); ``lm_damping`` λ ≥ 0 is the error-scaled
     Levenberg–Marquardt damping (see the module docstring).
     """
+
+    #: Every task's weight changes, counted together (class-wide; read it as ``Task.weight_changes``).
+    weight_changes: int = 0
 
     def __init__(
         self, dim: int, cost: float | np.ndarray, gain: float = 1.0, lm_damping: float = 0.0
@@ -127,6 +132,7 @@ class Task:
         self._cost = cost
         self._weighted_gain = cost * self._gain
         self._revision += 1
+        Task.weight_changes += 1
 
     @property
     def lm_damping(self) -> float:
@@ -136,6 +142,7 @@ class Task:
     def lm_damping(self, value: float) -> None:
         self._lm_damping = check_non_negative(value, f"{type(self).__name__}.lm_damping")
         self._revision += 1
+        Task.weight_changes += 1
 
     def bind(self, model: pin.Model) -> None:
         """Resolve names (frames, joints) against ``model``; ValueError if one is unknown.

@@ -7,10 +7,12 @@ rows, look-ahead check and culling — through Pinocchio, coal and proxqp's Pyth
 compiled kernel computes the built-in parts in C++ instead, so the two are independent
 implementations of one QP, held to the same answer (``AGREEMENT``) by tests/test_native_ik.py.
 
-Two ways to solve: ``qp_solver=None`` updates a warm-started ``proxqp.dense.QP`` in place with the
-same settings, iteration budgets and re-solves as the kernel (so the two agree to proxqp's own
-tolerance, with the same statuses); a qpsolvers name (``"daqp"``, ``"proxqp"``, …) hands the same
-matrices to ``qpsolvers.solve_problem``, a second, unrelated QP solver.
+Two ways to solve: ``qp_solver=None`` solves as the kernel does, with other code — a QP with rows by a
+warm-started ``proxqp.dense.QP`` updated in place with the kernel's settings, iteration budgets and
+re-solves (so the two agree to proxqp's own tolerance, with the same statuses), a box-only QP exactly by
+daqp's dual active set (the kernel's own primal active set, wbc/ik/box_qp.hpp, is exact too: the two
+agree to rounding); a qpsolvers name (``"daqp"``, ``"proxqp"``, …) hands the same matrices to
+``qpsolvers.solve_problem``, a second, unrelated QP solver.
 
 The rows of G, as in the kernel: the collision rows in use (the damper rows, then the look-ahead
 rows), then, from ``n_collision_rows`` on, the inequality limits' rows.
@@ -48,6 +50,8 @@ from wbc.ik.differential import (
 #: stops at eps_abs = 1e-8, so where the two take different iteration paths (a thin relaxed box: 2
 #: against 4 iterations) they agree to about that, not to rounding (docs/ik.md).
 AGREEMENT = 5e-8
+#: The same on a box-only QP, solved exactly on both sides (rad/s): rounding on the scale of the solution.
+EXACT_AGREEMENT = 1e-9
 
 _SOLVED = proxqp.QPSolverOutput.PROXQP_SOLVED
 _RETRY = (IKStatus.INFEASIBLE, IKStatus.SOLVER_FAILED)
@@ -118,9 +122,8 @@ class OracleIK:
                 start += rows
         self._tail = slice(self.n_collision_rows, self.n_rows)
 
-        # Two QPs built once: with the rows, and box-only for the cycles with no row.
+        # The QP with the rows, built once; the cycles with no row solve the box-only QP exactly.
         self._qp_rows = self._make_qp(self.n_rows) if self.n_rows else None
-        self._qp_box = self._make_qp(0)
 
     def _make_qp(self, n_rows: int) -> proxqp.dense.QP:
         n, eps_abs = self.nv, self.eps_abs
@@ -134,12 +137,8 @@ class OracleIK:
         settings.verbose = False
         settings.compute_timings = False
         settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-        eye = np.eye(n)
         bound = np.ones(n)
-        if n_rows:
-            qp.init(eye, np.zeros(n), None, None, self._G, self._l, self._h, -bound, bound)
-        else:
-            qp.init(eye, np.zeros(n), None, None, None, None, None, -bound, bound)
+        qp.init(np.eye(n), np.zeros(n), None, None, self._G, self._l, self._h, -bound, bound)
         qp.solve()
         return qp
 
@@ -361,28 +360,24 @@ class OracleIK:
         return rows
 
     def _solve_fast(self, warm: bool = True) -> tuple[IKStatus, str, int]:
-        """Update the proxqp QP in place and solve it warm (at most ``WARM_ITERATIONS``). A failed warm
-        solve is redone from scratch — ``init`` with the same data and a cold solve with the full
-        iteration budget — and so is every solve after a failure (``warm=False``)."""
-        with_rows = self._rows_used or self.n_rows > self.n_collision_rows
-        qp = self._qp_rows if with_rows else self._qp_box
+        """With rows: update the proxqp QP in place and solve it warm (at most ``WARM_ITERATIONS``); a
+        failed warm solve is redone from scratch — ``init`` with the same data and a cold solve with the
+        full iteration budget — and so is every solve after a failure (``warm=False``). Box-only: daqp,
+        exactly (iterations are the kernel's own count and are not mirrored: 0)."""
+        if not (self._rows_used or self.n_rows > self.n_collision_rows):
+            return self._solve_box()
+        qp = self._qp_rows
         iterations = 0
         if warm:
-            if with_rows:
-                qp.update(H=self._H, g=self._c, C=self._G, l=self._l, u=self._h,
-                          l_box=self._lower, u_box=self._upper)  # fmt: skip
-            else:
-                qp.update(H=self._H, g=self._c, l_box=self._lower, u_box=self._upper)
+            qp.update(H=self._H, g=self._c, C=self._G, l=self._l, u=self._h,
+                      l_box=self._lower, u_box=self._upper)  # fmt: skip
             qp.solve()
             iterations = qp.results.info.iter
         if not warm or qp.results.info.status != _SOLVED:
             settings = qp.settings
             settings.max_iter = COLD_ITERATIONS
             settings.initial_guess = proxqp.InitialGuess.NO_INITIAL_GUESS
-            if with_rows:
-                qp.init(self._H, self._c, None, None, self._G, self._l, self._h, self._lower, self._upper)
-            else:
-                qp.init(self._H, self._c, None, None, None, None, None, self._lower, self._upper)
+            qp.init(self._H, self._c, None, None, self._G, self._l, self._h, self._lower, self._upper)
             qp.solve()
             settings.max_iter = WARM_ITERATIONS
             settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
@@ -398,6 +393,17 @@ class OracleIK:
         if status == proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE:
             return IKStatus.INFEASIBLE, "proxqp: primal infeasible", iterations
         return IKStatus.SOLVER_FAILED, f"proxqp: {status.name}", iterations
+
+    def _solve_box(self) -> tuple[IKStatus, str, int]:
+        """The box-only QP by daqp (a dual active set: exact, like the kernel's primal one)."""
+        if not np.all(self._lower <= self._upper):
+            return IKStatus.INFEASIBLE, "the velocity box is empty", 0
+        problem = qpsolvers.Problem(P=self._H, q=self._c, lb=self._lower, ub=self._upper)
+        solution = qpsolvers.solve_problem(problem, solver="daqp")
+        if not solution.found or not np.all(np.isfinite(solution.x)):
+            return IKStatus.SOLVER_FAILED, "daqp: no solution found", 0
+        self._v[:] = solution.x
+        return IKStatus.SOLVED, "", 0
 
     def _solve_generic(self, used: np.ndarray) -> tuple[IKStatus, str, int]:
         problem = qpsolvers.Problem(

@@ -265,6 +265,53 @@ def test_a_seven_dof_arm_holds_its_elbow_with_the_posture():
     assert np.abs(tool[back] - tool[np.searchsorted(t, 0.1)]).max() < 1e-3  # while the tool is back
 
 
+def _swings(velocity: np.ndarray, amplitude: float) -> int:
+    """How often ``velocity`` (one joint, per cycle) goes from beyond +amplitude to beyond −amplitude or
+    back: the half-periods of an oscillation that large."""
+    side, swings = 0, 0
+    for v in velocity:
+        now = 1 if v > amplitude else -1 if v < -amplitude else side
+        swings += side != 0 and now != side
+        side = now
+    return swings
+
+
+@pytest.mark.parametrize(("posture_gain", "most"), [(None, 4), (1.0, None)], ids=["default", "dead-beat"])
+def test_a_seven_dof_arm_brings_its_null_space_home_without_swinging(posture_gain, most):
+    """The Panda's tool taken down and across: the posture brings the elbow back, slowly (``posture_gain``
+    0.01), and the reference's joint velocities turn no more often than the motion does (four times beyond
+    ±0.1 rad/s: down, across, and the stops). A dead-beat posture (gain 1)
+    asks its null space for the whole error every cycle, rides the acceleration box back and forth and
+    swings the elbow at about 5 Hz (±1 rad/s at the base joint) through the whole motion."""
+    from sim.scenario import Scenario
+    from wbc.runtime.session import run_sim
+
+    down = {"pos_mm": [0, -20, -30], "rpy_deg": [0, 0, 0]}
+    across = {"pos_mm": [20, 0, -10], "rpy_deg": [0, 0, 0]}
+    waypoints = [
+        {"t": 0.0, "pos_mm": [0, 0, 0], "rpy_deg": [0, 0, 0], "buttons": 0},
+        {"t": 0.2, "pos_mm": [0, 0, 0], "rpy_deg": [0, 0, 0], "buttons": 1},
+        {"t": 0.8, **down, "buttons": 1},
+        {"t": 1.6, **across, "buttons": 1},
+        {"t": 2.5, **across, "buttons": 1},
+    ]
+    ik = {} if posture_gain is None else {"posture_gain": posture_gain}
+    scenario = Scenario.from_dict(
+        {
+            "duration": 2.5,
+            "robot": {"model": "panda"},
+            "master": {"waypoints": waypoints},
+            "controller": {"ik": ik},
+        }
+    )
+    dq_ref = run_sim(scenario, fast=True, progress=False).signals["dq_ref"]
+    swings = max(_swings(dq_ref[:, j], 0.1) for j in range(7))
+    if most is None:
+        assert swings > 10, swings
+    else:
+        assert swings <= most, swings
+
+
 def test_per_joint_settings_are_checked_against_the_scenarios_arm():
     from robots.errors import ConfigurationError
     from sim.scenario import Scenario

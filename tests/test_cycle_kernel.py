@@ -4,18 +4,21 @@ Each run below is a simulated session whose controller is a :class:`Lockstep`: e
 controller (which the session's loop uses: its command drives the arm, its force goes to the master) and the
 oracle get the same master sample, arm state and time, and the largest difference of every output is kept.
 
-The joint reference's position, the master force, the measured tool pose, the targets, the wrench, the
-press force, the payload estimate, the touched plane, the flags and the gripper's command agree to 1e-9,
-and so do the counters at the end. The reference's velocity and acceleration, and the torque through them,
-agree to the IK's own accuracy, not to 1e-9: the two sides take the same steps with the same library calls,
+The master force, the measured tool pose, the targets, the wrench, the press force, the payload estimate,
+the touched plane, the flags and the gripper's command agree to 1e-9, and so do the counters at the end.
+The joint reference, its velocity and acceleration, and the torque through them, agree to the IK's own
+accuracy, not to 1e-9: the two sides take the same steps with the same library calls,
 but a few sums run in another order (numpy's BLAS, with fused multiply-adds, against Eigen's SSE2 in the
 3×3 products of the approach law and the estimator's 6×6 solve: the pose target's rotation differs by 1e-21
 from the first engaged cycle). proxqp solves the QP to eps_abs = 1e-8 (wbc/ik/differential.py), and where
 such an ulp moves a warm start across an iteration, v moves by up to that tolerance, and with it the next
-cycle's torque-feasible acceleration box. The difference does not accumulate — q_ref stays within 1e-9,
-since the IK closes a share of the error every step — but q̇_ref = v differs by up to 1e-7, q̈_ref = Δv/dt
-by up to 2e-4 and the torque (M q̈_ref, K_D ė) by up to 1e-4 N·m over these runs: :data:`IK_ACCURACY`
-bounds them.
+cycle's torque-feasible acceleration box. q̇_ref = v differs by up to 1e-7, q̈_ref = Δv/dt by up to 2e-4
+and the torque (M q̈_ref, K_D ė) by up to 1e-4 N·m over these runs. The position q_ref integrates v: the
+pose task closes a quarter of its error every step, but the posture only 1 % (``posture_gain``), so where
+the pose leaves a direction nearly free (a wrist near its singularity, a seven-joint arm's null space) and
+the velocity rides its acceleration bounds, one side's ulp grows over tens of cycles before the posture
+pulls it back: up to 4e-9 rad on the noisy synthetic stream below, under 1e-10 on the sessions.
+:data:`IK_ACCURACY` bounds them.
 """
 
 from __future__ import annotations
@@ -41,9 +44,12 @@ from wbc.runtime.session import run_sim
 
 #: How far the compiled cycle may be from the oracle in any output, any cycle.
 TOLERANCE = 1e-9
-#: The bounds of the outputs that follow the IK's v to its own accuracy (module docstring): rad/s, rad/s²,
-#: N·m (5e-5 of the smallest peak torque) and rad/s².
+#: The bounds of the outputs that follow the IK's v to its own accuracy (module docstring): rad, rad/s,
+#: rad/s², N·m (5e-5 of the smallest peak torque) and rad/s².
 IK_ACCURACY = {
+    "q_ref": 1e-8,
+    "q_ik": 1e-8,
+    "command_q": 1e-8,
     "dq_ref": 1e-6,
     "command_dq": 1e-6,
     "ddq_ref": 1e-3,
@@ -150,7 +156,7 @@ def lockstep_run(patch: pytest.MonkeyPatch, scenario: dict, tmp: Path) -> Lockst
 def assert_agrees(run: Lockstep) -> None:
     worst = {name: gap for name, gap in run.worst.items() if not gap <= IK_ACCURACY.get(name, TOLERANCE)}
     assert not worst, f"the compiled cycle left the oracle by {worst} over {run.cycles} cycles"
-    assert run.worst["q_ref"] <= TOLERANCE and run.worst["master_force"] <= TOLERANCE
+    assert run.worst["master_force"] <= TOLERANCE
     compiled, oracle = run.compiled, run.oracle
     assert compiled.counters == oracle.counters
     assert compiled.retargeter.counters == oracle.retargeter.counters

@@ -12,7 +12,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 import qpsolvers
-from oracle_ik import AGREEMENT, OracleIK
+from oracle_ik import AGREEMENT, EXACT_AGREEMENT, OracleIK
 
 from robots.a2085 import HOME
 from robots.configuration import Configuration
@@ -308,6 +308,74 @@ def test_a_subclass_of_a_builtin_task_runs_through_the_hook() -> None:
     np.testing.assert_allclose(runs[1], runs[0], atol=AGREEMENT)
 
 
+class RandomRows(Task):
+    """A task whose rows are drawn afresh at every solve: A (8 × 6), b, with a spread of scales."""
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        super().__init__(8, 1.0)
+        self.rng = rng
+        self.A, self.b = np.zeros((8, 6)), np.zeros(8)
+
+    def draw(self) -> None:
+        scales = 10.0 ** self.rng.uniform(-2, 1, 6)
+        self.A[:] = self.rng.standard_normal((8, 6)) * scales
+        self.b[:] = 1e-3 * self.rng.standard_normal(8)
+
+    def fill_weighted_rows(self, configuration, A, b):
+        A[:], b[:] = self.A, self.b
+        return 0.0
+
+
+class RandomBox:
+    """A box limit of our own, drawn by the test: some sides infinite, some joints pinned."""
+
+    def __init__(self) -> None:
+        self.bounds = np.zeros((2, 6))
+
+    def velocity_bounds(self, configuration, dt, previous_velocity):
+        return self.bounds
+
+
+def test_a_box_only_qp_is_solved_exactly() -> None:
+    """With no row in the QP the kernel solves it by its active set (wbc/ik/box_qp.hpp): on random
+    problems — ill-scaled rows, boxes that cut the unconstrained optimum on several sides, infinite
+    sides, pinned joints, boxes that drift slowly (the warm start's case) or jump (a stale working set) —
+    the same velocity as daqp's to 1e-9, and the optimality conditions hold on their own: v in the box,
+    ∇ = H v + g zero on the free joints, ≥ 0 at a lower bound, ≤ 0 at an upper."""
+    rng = np.random.default_rng(7)
+    config = Configuration(ROBOT, HOME)
+    rows, box = RandomRows(rng), RandomBox()
+    native = NativeIK(config, [rows, DampingTask(1e-6)], [box])
+    held = 0
+    for k in range(600):
+        if k % 20 == 0:  # a new problem; between, the same one drifting
+            rows.draw()
+            centre = 0.5 * rng.standard_normal(6)
+            width = rng.uniform(0.01, 1.0, 6)
+        centre += 1e-3 * rng.standard_normal(6)
+        box.bounds[:] = centre - width, centre + width
+        box.bounds[0, rng.random(6) < 0.15] = -np.inf
+        box.bounds[1, rng.random(6) < 0.15] = np.inf
+        pinned = rng.random(6) < 0.05
+        box.bounds[:, pinned] = centre[pinned]
+        H, g, lower_upper, _, _ = native.compute_qp(config, DT)
+        result = native.solve(config, DT)
+        assert result.ok
+        exact = qpsolvers.solve_qp(H, g, lb=lower_upper[0], ub=lower_upper[1], solver="daqp")
+        np.testing.assert_allclose(result.v, exact, atol=EXACT_AGREEMENT * (1 + np.abs(exact).max()), rtol=0)
+        v, (lower, upper) = result.v, lower_upper
+        assert np.all(lower <= v) and np.all(v <= upper)
+        gradient = H @ v + g
+        at_lower, at_upper = v == lower, v == upper
+        free = ~(at_lower | at_upper)
+        scale = 1e-9 * (1 + np.abs(g).max() + np.abs(H).max() * np.abs(v).max())
+        assert np.all(np.abs(gradient[free]) <= scale)
+        assert np.all(gradient[at_lower & ~at_upper] >= -scale)
+        assert np.all(gradient[at_upper & ~at_lower] <= scale)
+        held += int(np.count_nonzero(~free))
+    assert held > 1000  # the boxes bind: on average about two joints a step
+
+
 class VelocityRows:
     """The velocity limit written as inequality rows: [I; −I] v ≤ [v_max; v_max]."""
 
@@ -468,6 +536,38 @@ def test_a_task_revision_is_its_own_so_only_that_task_is_resent() -> None:
     fresh_frame.set_target_transform(frame.target)
     fresh = NativeIK(config, [fresh_frame, fresh_posture, DampingTask(1e-6)], [VelocityLimit(ROBOT.limits)])
     np.testing.assert_allclose(result.v, fresh.solve(config, DT).v, atol=AGREEMENT)
+
+
+def test_a_solve_that_integrates_moves_the_configuration_as_integrate_inplace_would() -> None:
+    """``solve(..., integrate=True)`` is ``solve`` then ``configuration.integrate_inplace(v, dt)`` to the
+    bit, with the kinematics following; a step that fails (here a NaN from a custom box) leaves q where
+    it was."""
+    configs, solvers, tasks = [], [], []
+    box = RandomBox()
+    box.bounds[0], box.bounds[1] = -1.0, 1.0
+    for _ in range(2):
+        config = Configuration(ROBOT, HOME)
+        frame = FrameTask(EE, 1.0, 1.0)
+        frame.set_target_from_configuration(config)
+        configs.append(config)
+        tasks.append(frame)
+        limits = [VelocityLimit(ROBOT.limits), box]
+        solvers.append(NativeIK(config, [frame, PostureTask(1e-3, target=HOME)], limits))
+    start = tasks[0].target
+    for k in range(200):
+        for frame in tasks:
+            frame.set_target(*wandering_target(start, 10 * k))
+        two_calls = solvers[0].solve(configs[0], DT)
+        configs[0].integrate_inplace(two_calls.v, DT)
+        one_call = solvers[1].solve(configs[1], DT, integrate=True)
+        assert one_call.ok and np.array_equal(one_call.v, two_calls.v)
+        assert np.array_equal(configs[1].q, configs[0].q)
+        frame_id = ROBOT.frame_id(EE)
+        assert np.array_equal(configs[1].get_transform(frame_id).np, configs[0].get_transform(frame_id).np)
+    box.bounds[0, 2] = np.nan
+    before = configs[1].q.copy()
+    failed = solvers[1].solve(configs[1], DT, integrate=True)
+    assert failed.status is IKStatus.NON_FINITE and np.array_equal(configs[1].q, before)
 
 
 def test_kernel_rejects_bad_input_and_stays_usable() -> None:

@@ -201,7 +201,7 @@ class TeleopController:
             gain=s.ik.pose_gain,
             lm_damping=s.ik.lm_damping,
         )
-        self.posture_task = PostureTask(s.ik.posture_cost)
+        self.posture_task = PostureTask(s.ik.posture_cost, gain=s.ik.posture_gain)
         collision = None
         if s.ik.self_collision or obstacles:
             collision = CollisionAvoidance(

@@ -139,7 +139,9 @@ class RetargetSettings:
 class IKSettings:
     """The differential IK (:mod:`wbc.ik`): costs of the tool's position and orientation and of the
     posture regularisation, Levenberg–Marquardt damping, ``pose_gain`` (share of the pose error closed
-    per cycle, in (0, 1]), self-collision on/off and the collision safety/influence distances (m).
+    per cycle, in (0, 1]), ``posture_gain`` (the same for the posture's, in (0, 1]: slow, so that an arm
+    with joints to spare brings its null space home without riding its acceleration limits back and
+    forth, docs/arms.md), self-collision on/off and the collision safety/influence distances (m).
     ``backend`` is "native", the compiled solver (which also runs tasks written in Python)."""
 
     PATH: ClassVar[str] = "controller.ik"
@@ -149,6 +151,7 @@ class IKSettings:
     posture_cost: float = 1e-3
     lm_damping: float = 1.0
     pose_gain: float = 0.25
+    posture_gain: float = 0.01
     self_collision: bool = True
     collision_safety_m: float = 0.01
     collision_influence_m: float = 0.05
@@ -156,10 +159,14 @@ class IKSettings:
     def __post_init__(self) -> None:
         path = self.PATH
         _check_signs(
-            self, path, ("pose_gain",), ("position_cost", "orientation_cost", "posture_cost", "lm_damping")
+            self,
+            path,
+            ("pose_gain", "posture_gain"),
+            ("position_cost", "orientation_cost", "posture_cost", "lm_damping"),
         )
-        if self.pose_gain > 1.0:
-            _fail(f"{path}.pose_gain must be in (0, 1], got {self.pose_gain}")
+        for name in ("pose_gain", "posture_gain"):
+            if getattr(self, name) > 1.0:
+                _fail(f"{path}.{name} must be in (0, 1], got {getattr(self, name)}")
         if self.backend == "python":
             _fail(
                 f'{path}.backend "python" is gone: custom tasks now run on the compiled solver; '

@@ -48,7 +48,7 @@ PYBIND11_MODULE(_ik_kernel, m) {
       .def("finalize", &IKKernel::finalize)
       .def("reset", &IKKernel::reset)
       .def("bind_outputs", &IKKernel::bind_outputs)
-      .def("solve", &IKKernel::solve)
+      .def("solve", &IKKernel::solve, py::arg("q"), py::arg("dt"), py::arg("integrate") = false)
       .def(
           "capsule", [](IKKernel& kernel) { return py::capsule(&kernel, kCapsuleName); },
           "This kernel as a pointer for the compiled cycle (wbc/control/_cycle_kernel.cpp), which keeps its "

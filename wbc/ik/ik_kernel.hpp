@@ -51,6 +51,8 @@
 #include <pinocchio/spatial/explog.hpp>
 #include <proxsuite/proxqp/dense/dense.hpp>
 
+#include "wbc/ik/box_qp.hpp"
+
 namespace wbc_ik {
 
 namespace py = pybind11;
@@ -376,7 +378,7 @@ class IKKernel {
     h_ = Vector::Constant(n_rows_, kInf);
     l_ = Vector::Constant(n_rows_, -kInf);
     Gv_ = Vector(n_rows_);
-    qp_box_ = make_qp(0);
+    box_qp_.resize(nv_);
     if (n_rows_) qp_rows_ = make_qp(n_rows_);
   }
 
@@ -441,8 +443,11 @@ class IKKernel {
   /// solve_step for Python: (status, iterations, rows, min_distance, relaxed, lookahead_rows, joint_mask,
   /// row_mask) with bit i of joint_mask set if v_i sits on its box bound and bit k of row_mask if collision
   /// row k is active (rows counts the look-ahead rows too).
-  py::tuple solve(const Array& q_array, double dt) {
+  /// With ``integrate``, q (then writable) moves by v dt in the same call, q + v dt as the look-ahead's step
+  /// (unmoved unless solved).
+  py::tuple solve(Array& q_array, double dt, bool integrate) {
     const StepResult r = solve_step(checked_q(q_array), dt);
+    if (integrate && r.status == kSolved) Eigen::Map<Vector>(q_array.mutable_data(), nv_) += v_ * dt;
     return py::make_tuple(r.status, r.iterations, r.rows, r.min_distance, r.relaxed, r.extra, r.joint_mask,
                           r.row_mask);
   }
@@ -635,14 +640,22 @@ class IKKernel {
   bool build_objective(const Eigen::Map<const Vector>& q, double dt) {
     double mu = regularization_;
     int offset = 0;
+    H_.setZero();
+    c_.setZero();
     for (const auto& task : tasks_) {
       auto A = A_.middleRows(offset, task.dim);
       auto b = b_.segment(offset, task.dim);
       mu += fill_rows(task, q, A, b);
       offset += task.dim;
+      if (task.kind == kPosture || task.kind == kDamping) {
+        // A = diag(w): AᵀA = diag(w²), Aᵀb = w ∘ b, without the product's zeros.
+        H_.diagonal() += task.cost.cwiseAbs2();
+        c_ += task.cost.cwiseProduct(b);
+      } else {
+        H_.noalias() += A.transpose().lazyProduct(A);  // coefficient-wise: at these sizes a GEMM's packing costs more
+        c_.noalias() += A.transpose() * b;
+      }
     }
-    H_.noalias() = A_.transpose() * A_;
-    c_.noalias() = A_.transpose() * b_;
     H_.diagonal().array() += mu;
     c_ *= 1.0 / dt;
     return std::isfinite(c_.dot(H_.diagonal()));
@@ -858,12 +871,8 @@ class IKKernel {
     settings.initial_guess = qp::InitialGuessStatus::WARM_START_WITH_PREVIOUS_RESULT;
     const Matrix eye = Matrix::Identity(nv_, nv_);
     const Vector zero = Vector::Zero(nv_), one = Vector::Ones(nv_), minus_one = -one;
-    if (n_rows) {
-      const Matrix G = G_;
-      problem->init(eye, zero, kNone, kNone, G, l_, h_, minus_one, one);
-    } else {
-      problem->init(eye, zero, kNone, kNone, kNone, kNone, kNone, minus_one, one);
-    }
+    const Matrix G = G_;
+    problem->init(eye, zero, kNone, kNone, G, l_, h_, minus_one, one);
     problem->solve();
     return problem;
   }
@@ -871,17 +880,14 @@ class IKKernel {
   /// Update the QP in place and solve it warm; a failed warm solve (and every ``warm = false`` solve) is
   /// redone from scratch: init with the same data and a cold solve with the full iteration budget.
   int solve_qp(bool warm, int& iterations) {
-    const bool with_rows = rows_used_ > 0 || inequality_rows_ > 0;
-    qp::dense::QP<double>& problem = with_rows ? *qp_rows_ : *qp_box_;
     Vector &lower = qp_lower_, &upper = qp_upper_;
     lower = box_.row(0).transpose();
     upper = box_.row(1).transpose();
-    if (with_rows) G_dense_ = G_;
+    if (rows_used_ == 0 && inequality_rows_ == 0) return solve_box_qp(warm, iterations);
+    qp::dense::QP<double>& problem = *qp_rows_;
+    G_dense_ = G_;
     if (warm) {
-      if (with_rows)
-        problem.update(H_, c_, kNone, kNone, G_dense_, l_, h_, lower, upper);
-      else
-        problem.update(H_, c_, kNone, kNone, kNone, kNone, kNone, lower, upper);
+      problem.update(H_, c_, kNone, kNone, G_dense_, l_, h_, lower, upper);
       problem.solve();
       iterations += static_cast<int>(problem.results.info.iter);
     }
@@ -889,10 +895,7 @@ class IKKernel {
       auto& settings = problem.settings;
       settings.max_iter = cold_iterations_;
       settings.initial_guess = qp::InitialGuessStatus::NO_INITIAL_GUESS;
-      if (with_rows)
-        problem.init(H_, c_, kNone, kNone, G_dense_, l_, h_, lower, upper);
-      else
-        problem.init(H_, c_, kNone, kNone, kNone, kNone, kNone, lower, upper);
+      problem.init(H_, c_, kNone, kNone, G_dense_, l_, h_, lower, upper);
       problem.solve();
       settings.max_iter = warm_iterations_;
       settings.initial_guess = qp::InitialGuessStatus::WARM_START_WITH_PREVIOUS_RESULT;
@@ -914,6 +917,34 @@ class IKKernel {
     }
     reason_ = std::string("proxqp: ") + proxqp_status_name(status);
     return kSolverFailed;
+  }
+
+  /// The box-only QP (wbc/ik/box_qp.hpp), warm from the last step's working set; a failed warm solve, and
+  /// every ``warm = false`` solve, starts again from no bound held.
+  int solve_box_qp(bool warm, int& iterations) {
+    const int budget = 4 * nv_ + 8;  // each bound enters and leaves the working set a few times at most
+    int used = 0;
+    BoxQP::Status status = BoxQP::kFailed;
+    if (warm) {
+      status = box_qp_.solve(H_, c_, qp_lower_, qp_upper_, budget, used);
+      iterations += used;
+    }
+    if (status == BoxQP::kFailed) {
+      box_qp_.reset();
+      status = box_qp_.solve(H_, c_, qp_lower_, qp_upper_, budget, used);
+      iterations += used;
+    }
+    if (status == BoxQP::kInfeasible) {
+      reason_ = "the velocity box is empty";
+      return kInfeasible;
+    }
+    if (status == BoxQP::kFailed) {
+      box_qp_.reset();
+      reason_ = "the box QP did not converge (is the objective positive definite?)";
+      return kSolverFailed;
+    }
+    v_ = box_qp_.solution();
+    return kSolved;
   }
 
   void publish_previous_velocity() {
@@ -974,7 +1005,8 @@ class IKKernel {
   RowMatrix bounds_;
   Eigen::RowVectorXd box_lower_, box_upper_, row_;
   Vector qp_lower_, qp_upper_, q_next_;
-  std::unique_ptr<qp::dense::QP<double>> qp_box_, qp_rows_;
+  BoxQP box_qp_;
+  std::unique_ptr<qp::dense::QP<double>> qp_rows_;
   Array v_out_, box_out_, previous_out_;
   std::string reason_;
 };

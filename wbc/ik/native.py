@@ -163,7 +163,9 @@ class NativeIK:
             self._add_collision(kernel, collision)
         kernel.finalize()
         self._kernel = kernel
+        self._python_parts = bool(self._custom_tasks or self._custom_boxes or self._custom_rows)
         self._revisions = [-1] * len(self.tasks)
+        self._weight_changes = -1  # Task.weight_changes when the revisions were last read
         self._targets_ready = False
         self._v = np.zeros(nv)
         self._box = np.zeros((2, nv))  # the last step's velocity box
@@ -225,13 +227,18 @@ class NativeIK:
         self._prepare(configuration, dt)
         return self._kernel.compute_qp(configuration.q, dt)
 
-    def solve(self, configuration: Configuration, dt: float) -> IKResult:
-        """The joint velocity for the next ``dt`` seconds from ``configuration.q``."""
+    def solve(self, configuration: Configuration, dt: float, integrate: bool = False) -> IKResult:
+        """The joint velocity for the next ``dt`` seconds from ``configuration.q``; with ``integrate``,
+        the configuration moves by it in the same call (``configuration.integrate_inplace(v, dt)``, to the
+        bit: q + v dt; unmoved unless solved), as placo's ``solve(True)``."""
         check_dt(dt)
         self._prepare(configuration, dt)
-        status, iterations, rows, min_distance, relaxed, extra, joints, active_rows = self._kernel.solve(
-            configuration.q, dt
-        )
+        if integrate:
+            outcome = self._kernel.solve(configuration.writable_q(), dt, True)
+            configuration.moved()
+        else:
+            outcome = self._kernel.solve(configuration.q, dt)
+        status, iterations, rows, min_distance, relaxed, extra, joints, active_rows = outcome
         if status:
             info = IKInfo(iterations, rows, min_distance, self._kernel.fallback_reason, relaxed, extra)
             return IKResult(np.zeros(self.nv), STATUSES[status], info)
@@ -248,16 +255,20 @@ class NativeIK:
         moved, and fill the buffers of the parts written in Python."""
         if configuration.model is not self.model:
             raise ValueError("configuration belongs to a different model than this solver")
-        revisions = self._revisions
-        for index, task in self._weighted:
-            if task.revision != revisions[index]:
-                self._kernel.set_task_weights(index, task.cost, task.gain, task.lm_damping)
-                revisions[index] = task.revision
+        if Task.weight_changes != self._weight_changes:
+            self._weight_changes = Task.weight_changes
+            revisions = self._revisions
+            for index, task in self._weighted:
+                if task.revision != revisions[index]:
+                    self._kernel.set_task_weights(index, task.cost, task.gain, task.lm_damping)
+                    revisions[index] = task.revision
         if not self._targets_ready:
             for task in self.tasks:
                 if not task.has_target:
                     raise ValueError(f"{type(task).__name__}: no target set; call set_target first")
             self._targets_ready = True
+        if not self._python_parts:
+            return
         for task, rows, offsets, damping in self._custom_tasks:
             damping[0] = task.fill_weighted_rows(configuration, rows, offsets)
         for limit, bounds in self._custom_boxes:
