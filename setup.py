@@ -3,7 +3,8 @@ torque law), ``wbc.control._cycle_kernel`` (the slave's whole cycle, over those 
 ``wbc.link._packet_kernel`` (the link's codec) and ``retarget._retarget_kernel`` (the sample gate and the
 pose map) — against the C++ headers and libraries that the Pinocchio, coal,
 proxsuite and Eigen wheels install under their cmeel prefix.
-``robots.numerics._mat3_kernel`` binds ``robots/numerics/mat3.hpp`` as it is, for tests/test_mat3.py.
+``robots.numerics._mat3_kernel`` binds ``robots/numerics/mat3.hpp`` as it is, for tests/test_mat3.py, and
+checks and stores a frame task's target (``store_pose``).
 
 Everything else about the package is in pyproject.toml. Build with the runtime wheels installed (the
 Makefile runs ``pip install --no-build-isolation``) so that the kernels link the very libraries Python
@@ -29,7 +30,7 @@ if not (PREFIX / "include" / "pinocchio").is_dir() or not (PREFIX / "include" / 
 #: ruckig's C++ (MIT, its LICENSE beside it), the very library the ruckig wheel binds, at the wheel's version:
 #: the compiled cycle's brake. Only its cloud client is left out.
 RUCKIG = Path("third_party/ruckig")
-IK_HEADERS = ("wbc/ik/ik_kernel.hpp",)
+IK_HEADERS = ("wbc/ik/ik_kernel.hpp", "wbc/ik/box_qp.hpp")
 TORQUE_HEADERS = ("wbc/control/torque_kernel.hpp",)
 RETARGET_HEADERS = ("retarget/retarget.hpp", "robots/numerics/mat3.hpp")
 CYCLE_HEADERS = tuple(str(path) for path in sorted(Path("wbc/control/cycle").glob("*.hpp")))

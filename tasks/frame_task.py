@@ -18,6 +18,8 @@ import numpy as np
 import pinocchio as pin
 
 from robots.configuration import Configuration, check_vector
+from robots.numerics import _mat3_kernel
+from robots.numerics.rotations import ROTATION_TOLERANCE
 from tasks.task import Task, check_cost, check_rotation
 
 _WORLD_ALIGNED = pin.LOCAL_WORLD_ALIGNED
@@ -156,10 +158,19 @@ class FrameTask(_FrameTaskBase):
 
     def set_target(self, position: np.ndarray, rotation: np.ndarray) -> None:
         """Target position (3,) in m and rotation (3×3) in the base frame; ValueError (target unchanged)
-        unless finite and a proper rotation."""
-        position = check_vector(position, 3, "FrameTask target position")
-        rotation = check_rotation(rotation, "FrameTask target rotation")
-        self._store_target(position, rotation)
+        unless finite and a proper rotation. A target arrives every cycle, so a valid one is checked and
+        stored in one compiled call (``store_pose``, the checks of ``check_vector`` and ``check_rotation``);
+        those two say what is wrong with an invalid one."""
+        stored = _mat3_kernel.store_pose(
+            position, rotation, self._target_position, self._target_rotation_t, ROTATION_TOLERANCE
+        )
+        if stored:
+            self._has_target = True
+            return
+        self._store_target(
+            check_vector(position, 3, "FrameTask target position"),
+            check_rotation(rotation, "FrameTask target rotation"),
+        )
 
     def compute_error(self, configuration: Configuration) -> np.ndarray:
         self._prepare(configuration)

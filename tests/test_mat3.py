@@ -11,7 +11,7 @@ import numpy as np
 import pinocchio as pin
 
 from robots.numerics import _mat3_kernel, mat3
-from robots.numerics.rotations import rotation_defect
+from robots.numerics.rotations import ROTATION_TOLERANCE, rotation_defect
 
 RNG = np.random.default_rng(2085)
 
@@ -71,3 +71,46 @@ def test_the_compiled_operations_agree_with_numpy() -> None:
         cleaned = np.array(_mat3_kernel.orthonormalize(tuple(near.ravel()))).reshape(3, 3)
         np.testing.assert_allclose(cleaned, u @ vt, atol=1e-12)
         assert rotation_defect(cleaned) < 1e-13
+
+
+def test_store_pose_accepts_exactly_what_the_python_checks_accept() -> None:
+    """FrameTask.set_target's compiled check and copy: on the random matrices (rotations, near-rotations
+    across the tolerance, plain matrices) and positions, and on malformed input (shapes, NaN, inf,
+    strings), it stores iff ``check_vector`` and ``check_rotation`` pass, and then stores what they return
+    (position, Rᵀ); refused, it writes nothing."""
+    from robots.configuration import check_vector
+    from tasks.task import check_rotation
+
+    def python_accepts(position, rotation) -> bool:
+        try:
+            with np.errstate(over="ignore"):  # 1e200² overflows: that is the check
+                check_vector(position, 3)
+            check_rotation(rotation)
+        except (ValueError, TypeError):
+            return False
+        return True
+
+    malformed = [
+        ([0.0, 0.0], np.eye(3)),
+        ([0.0, 0.0, 0.0, 0.0], np.eye(3)),
+        ([math.nan, 0.0, 0.0], np.eye(3)),
+        ([1e200, 0.0, 0.0], np.eye(3)),
+        ([0.0, 0.0, 0.0], np.eye(2)),
+        ([0.0, 0.0, 0.0], np.eye(3).ravel()),
+        ("abc", np.eye(3)),
+        ([0.0, 0.0, 0.0], [["a"] * 3] * 3),
+        ([0, 1, 2], np.eye(3, dtype=int)),
+    ]
+    cases = [(np.array(v), np.array(m).reshape(3, 3)) for m, v in zip(MATRICES, VECTORS, strict=True)]
+    accepted = 0
+    for position, rotation in cases + malformed:
+        out_p, out_r = np.full(3, 7.0), np.full((3, 3), 7.0)
+        stored = _mat3_kernel.store_pose(position, rotation, out_p, out_r, ROTATION_TOLERANCE)
+        assert stored == python_accepts(position, rotation), (position, rotation)
+        if stored:
+            accepted += 1
+            np.testing.assert_array_equal(out_p, np.asarray(position, dtype=float))
+            np.testing.assert_array_equal(out_r, np.asarray(rotation, dtype=float).T)
+        else:
+            assert np.all(out_p == 7.0) and np.all(out_r == 7.0)
+    assert 400 < accepted < len(cases)  # both sides of the tolerance are exercised

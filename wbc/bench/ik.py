@@ -19,8 +19,9 @@ hook), so its accuracy columns repeat ``wbc``'s and its times are what a 6-D tas
 
 Every library gets the same weights: position cost 1/m, orientation cost 1/rad, dead-beat gain,
 posture cost 1e-3/rad towards HOME, regularisation 1e-12 (placo weights are costs squared), and
-LM damping 1 on the frame task (pink, mink, ours; placo has none). Timed per step (perf_counter_ns):
-set target + solve + integrate + the kinematics update for the next step. Errors: Pinocchio FK of
+LM damping 1 on the frame task (pink, mink, ours; placo has none). Timed per step (perf_counter_ns), the
+libraries of a scenario interleaved step by step: set target + solve + integrate + the kinematics update
+for the next step. Errors: Pinocchio FK of
 each library's q after the step against that step's target, over t > 0.5 s. A reversal is a step
 after the first second where some joint has v_i(k) v_i(k−1) < 0 with both |v_i| > 1e-3 rad/s.
 ``limit_violations`` counts steps with |v_i| > v_max,i (1 + 1e-9) or q outside the joint limits.
@@ -137,8 +138,7 @@ def wbc_runner(
 
     def step(k: int) -> np.ndarray:
         frame.set_target(targets.positions[k], targets.rotations[k])
-        result = ik.solve(config, DT)
-        config.integrate_inplace(result.v, DT)
+        result = ik.solve(config, DT, integrate=True)
         if not result.ok:
             state["failed"] += 1
         return config.q
@@ -279,22 +279,28 @@ def min_clearance(avoidance: CollisionAvoidance, config: Configuration) -> float
     )
 
 
-def run(library: str, scenario: str, steps: int) -> Row:
+def run(libraries: list[str], scenario: str, steps: int) -> list[Row]:
+    """The libraries on one scenario, interleaved: step k of each in turn, the order rotating with k, so
+    that the machine's drift and each step's cache state fall on all of them alike."""
     offset = np.array([0.6, 0.0, 0.0]) if scenario == "unreachable" else np.zeros(3)
     collision = scenario == "circle_collision"
     targets = Targets(steps, offset)
-    step, state = RUNNERS[library](targets, collision)
-    times = np.empty(steps)
-    qs = np.empty((steps, 6))
+    runners = [RUNNERS[library](targets, collision) for library in libraries]
+    times = np.empty((len(libraries), steps))
+    qs = np.empty((len(libraries), steps, 6))
     clock = time.perf_counter_ns
-    for k in tqdm(
-        range(steps), desc=f"{library:10s} {scenario}", file=sys.stderr, leave=False, mininterval=0.5
-    ):
-        start = clock()
-        q = step(k)
-        times[k] = clock() - start
-        qs[k] = q
-    return measure(library, scenario, targets, qs, times * 1e-3, state["failed"], collision)
+    n = len(libraries)
+    for k in tqdm(range(steps), desc=f"{scenario:17s}", file=sys.stderr, leave=False, mininterval=0.5):
+        for turn in range(n):
+            i = (k + turn) % n
+            start = clock()
+            q = runners[i][0](k)
+            times[i, k] = clock() - start
+            qs[i, k] = q
+    return [
+        measure(library, scenario, targets, qs[i], times[i] * 1e-3, runners[i][1]["failed"], collision)
+        for i, library in enumerate(libraries)
+    ]
 
 
 def measure(library, scenario, targets, qs, times_us, failed, collision) -> Row:
@@ -339,38 +345,21 @@ def measure(library, scenario, targets, qs, times_us, failed, collision) -> Row:
 
 
 def floor(steps: int) -> dict[str, float]:
-    """Our floor: the kinematics update (computeJointJacobians + updateFramePlacements) and one warm
-    proxqp update + solve of a 6-variable box QP like ours, per step, median and p99 in µs."""
-    from proxsuite import proxqp
-
+    """The machine's floor for a step driven from Python: the kinematics update alone through Pinocchio's
+    bindings (computeJointJacobians + updateFramePlacements) along the circle, median and p99 in µs."""
     model, data = ROBOT.model, ROBOT.model.createData()
-    rng = np.random.default_rng(0)
     q = HOME.copy()
-    qp = proxqp.dense.QP(6, 0, 0, True)
-    qp.settings.eps_abs, qp.settings.eps_rel = 1e-9, 0.0
-    qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-    J = rng.normal(size=(6, 6))
-    H = J.T @ J + 1e-3 * np.eye(6)
-    bound = ROBOT.limits.velocity
-    qp.init(H, rng.normal(size=6), None, None, None, None, None, -bound, bound)
-    kinematics, solve = np.empty(steps), np.empty(steps)
+    kinematics = np.empty(steps)
     clock = time.perf_counter_ns
     for k in range(steps):
-        g = 10 * np.sin(k * 1e-3 + np.arange(6))
         q[:] = HOME + 0.1 * np.sin(k * 1e-3)
         start = clock()
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
-        middle = clock()
-        qp.update(H=H, g=g, l_box=-bound, u_box=bound)
-        qp.solve()
-        kinematics[k], solve[k] = middle - start, clock() - middle
-    total = (kinematics + solve) * 1e-3
+        kinematics[k] = clock() - start
     return {
         "kinematics_median_us": float(np.median(kinematics) * 1e-3),
-        "qp_median_us": float(np.median(solve) * 1e-3),
-        "floor_median_us": float(np.median(total)),
-        "floor_p99_us": float(np.percentile(total, 99)),
+        "kinematics_p99_us": float(np.percentile(kinematics, 99) * 1e-3),
     }
 
 
@@ -379,7 +368,8 @@ def breakdown(steps: int) -> dict[str, float]:
     no Python around it), NativeIK.solve, with collision, and with the frame task written in Python
     (PythonFrameTask through the hook: the Python kinematics, its rows and the same kernel call); of that
     custom task, its rows alone (``fill_weighted_rows``, kinematics already computed); the target update
-    (FrameTask.set_target, with its checks) and the integration (Configuration.integrate_inplace)."""
+    (FrameTask.set_target, with its checks); and NativeIK.solve integrating the configuration in the
+    same call, the bench's own step without its target update."""
     targets = Targets(steps, np.zeros(3))
     config = Configuration(ROBOT, HOME)
     frame = FrameTask(EE, 1.0, 1.0, lm_damping=LM_DAMPING)
@@ -402,7 +392,7 @@ def breakdown(steps: int) -> dict[str, float]:
         "native_solve_custom",
         "custom_task_rows",
         "set_target",
-        "integrate",
+        "native_solve_integrate",
     )
     samples = {name: np.empty(steps) for name in names}
     clock = time.perf_counter_ns
@@ -419,9 +409,9 @@ def breakdown(steps: int) -> dict[str, float]:
         t4 = clock()
         custom_frame.fill_weighted_rows(config, A, b)
         t5 = clock()
-        v = native.solve(config, DT).v
+        native.solve(config, DT)
         t6 = clock()
-        config.integrate_inplace(v, DT)
+        native.solve(config, DT, integrate=True)
         t7 = clock()
         pieces = (t2 - t1, t6 - t5, t3 - t2, t4 - t3, t5 - t4, t1 - t0, t7 - t6)
         for name, duration in zip(names, pieces, strict=True):
@@ -457,15 +447,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--steps must be at least 1200 (errors from 0.5 s, reversals from 1 s)")
     rows = []
     for scenario in args.scenarios:
-        for library in args.libraries:
-            if scenario == "circle_collision" and library in ("pink", "mink"):
-                continue  # not run: see the module docstring
-            rows.append(run(library, scenario, args.steps))
+        # pink and mink are not run with collision: see the module docstring.
+        skipped = ("pink", "mink") if scenario == "circle_collision" else ()
+        libraries = [library for library in args.libraries if library not in skipped]
+        rows += run(libraries, scenario, args.steps)
     print_table(rows)
     our_floor = floor(args.steps)
     pieces = breakdown(args.steps)
     print(
-        "\nfloor (kinematics + one warm proxqp box solve): "
+        "\nfloor (Pinocchio kinematics through Python): "
         + ", ".join(f"{k} {v:.2f}" for k, v in our_floor.items())
     )
     print(
