@@ -14,7 +14,8 @@
 // distance, no inequality limit), and on it an augmented-Lagrangian iteration costs several times what a
 // 6 × 6 factorisation does. Warm-started from the previous step's working set, a step whose active bounds
 // have not changed costs one factorisation. The QP with rows stays proxqp's (wbc/ik/ik_kernel.hpp), and
-// tests/test_native_ik.py holds this one to proxqp's answer on random problems.
+// tests/test_native_ik.py holds this one to daqp's (the oracle's, an unrelated dual active set) on random
+// problems, and to the optimality conditions on their own.
 
 #pragma once
 

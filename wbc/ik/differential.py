@@ -13,10 +13,12 @@ and solves it in one call of the compiled kernel; ``tests/oracle_ik.py`` builds 
 as a test oracle. This module holds what the two share: the solver settings, the result types, the
 limit protocols and the checks of a problem.
 
-The QP is built once and updated in place every cycle: a ``proxqp`` dense QP with box constraints and
-a fixed number of general inequality rows (unused rows are 0·v ≤ +inf), warm-started from the
-previous solution, eps_abs = 1e-8: proxqp's default 1e-5 lets the solution miss its optimum and its
-box (the velocity limits) by that slack, while 1e-8 needs one iteration per cycle where 1e-9 needs two.
+With rows in it (collision dampers, inequality limits), the QP is built once and updated in place
+every cycle: a ``proxqp`` dense QP with box constraints and a fixed number of general inequality rows
+(unused rows are 0·v ≤ +inf), warm-started from the previous solution, eps_abs = 1e-8: proxqp's
+default 1e-5 lets the solution miss its optimum and its box (the velocity limits) by that slack, while
+1e-8 needs one iteration per cycle where 1e-9 needs two. With none, the box-only QP is solved exactly
+by an active set warm-started from the previous working set (wbc/ik/box_qp.hpp).
 
 A solved step is checked against the exact geometry at q ⊕ v dt before it is returned; a pair that
 would end it under the safety distance (one witness point does not see a corner turning in) gets a

@@ -10,7 +10,8 @@
 //                                          inequality limits written in Python)
 //
 // with the kinematics (Pinocchio), the distances and witness points (coal through Pinocchio's geometry
-// model), the QP (a warm-started proxsuite::proxqp::dense::QP, built once) and the look-ahead check of
+// model), the QP (with rows, a warm-started proxsuite::proxqp::dense::QP, built once; box-only, the exact
+// active set of wbc/ik/box_qp.hpp) and the look-ahead check of
 // the solved step against the exact geometry at q ⊕ v dt (tasks/collision.py) all in one call, so a
 // control cycle pays Python's call overhead once instead of some hundred times.
 //
@@ -365,7 +366,7 @@ class IKKernel {
   }
 
   /// Size the stacked rows and the inequality rows (collision rows first, then the custom limits' rows),
-  /// and build the two QPs (box only, and with the rows).
+  /// and build the two solvers (box only, and proxqp's QP with the rows).
   void finalize() {
     int rows = 0;
     for (const auto& task : tasks_) rows += task.dim;
@@ -877,8 +878,9 @@ class IKKernel {
     return problem;
   }
 
-  /// Update the QP in place and solve it warm; a failed warm solve (and every ``warm = false`` solve) is
-  /// redone from scratch: init with the same data and a cold solve with the full iteration budget.
+  /// The QP with rows: update proxqp's in place and solve it warm; a failed warm solve (and every ``warm =
+  /// false`` solve) is redone from scratch: init with the same data and a cold solve with the full iteration
+  /// budget. Without rows: solve_box_qp.
   int solve_qp(bool warm, int& iterations) {
     Vector &lower = qp_lower_, &upper = qp_upper_;
     lower = box_.row(0).transpose();
