@@ -21,9 +21,9 @@ Every library gets the same weights: position cost 1/m, orientation cost 1/rad, 
 posture cost 1e-3/rad towards HOME, regularisation 1e-12 (placo weights are costs squared), and
 LM damping 1 on the frame task (pink, mink, ours; placo has none). Timed per step (perf_counter_ns), the
 libraries of a scenario interleaved step by step: set target + solve + integrate + the kinematics update
-for the next step. Errors: Pinocchio FK of
-each library's q after the step against that step's target, over t > 0.5 s. A reversal is a step
-after the first second where some joint has v_i(k) v_i(k−1) < 0 with both |v_i| > 1e-3 rad/s.
+for the next step. Errors: Pinocchio FK of each library's q after the step against that step's target,
+over t > 0.5 s. A reversal is a step after the first second where some joint has v_i(k) v_i(k−1) < 0
+with both |v_i| > 1e-3 rad/s.
 ``limit_violations`` counts steps with |v_i| > v_max,i (1 + 1e-9) or q outside the joint limits.
 
 Run: ``python -m wbc.bench.ik [--steps N] [--json FILE]`` (``teleop bench ik`` calls :func:`main`).
