@@ -6,19 +6,20 @@ oracle get the same master sample, arm state and time, and the largest differenc
 
 The master force, the measured tool pose, the targets, the wrench, the press force, the payload estimate,
 the touched plane, the flags and the gripper's command agree to 1e-9, and so do the counters at the end.
-The joint reference, its velocity and acceleration, and the torque through them, agree to the IK's own
-accuracy, not to 1e-9: the two sides take the same steps with the same library calls,
-but a few sums run in another order (numpy's BLAS, with fused multiply-adds, against Eigen's SSE2 in the
-3×3 products of the approach law and the estimator's 6×6 solve: the pose target's rotation differs by 1e-21
-from the first engaged cycle). proxqp solves the QP to eps_abs = 1e-8 (wbc/ik/differential.py), and where
-such an ulp moves a warm start across an iteration, v moves by up to that tolerance, and with it the next
-cycle's torque-feasible acceleration box. q̇_ref = v differs by up to 1e-7, q̈_ref = Δv/dt by up to 2e-4
-and the torque (M q̈_ref, K_D ė) by up to 1e-4 N·m over these runs. The position q_ref integrates v: the
-pose task closes a quarter of its error every step, but the posture only 1 % (``posture_gain``), so where
-the pose leaves a direction nearly free (a wrist near its singularity, a seven-joint arm's null space) and
-the velocity rides its acceleration bounds, one side's ulp grows over tens of cycles before the posture
-pulls it back: up to 4e-9 rad on the noisy synthetic stream below, under 1e-10 on the sessions.
-:data:`IK_ACCURACY` bounds them.
+So does the joint reference's position on the sessions. Its velocity and acceleration, and the torque
+through them, agree to the IK's own accuracy, not to 1e-9: the two sides take the same steps with the
+same library calls, but a few sums run in another order (numpy's BLAS, with fused multiply-adds, against
+Eigen's SSE2 in the 3×3 products of the approach law and the estimator's 6×6 solve: the pose target's
+rotation differs by 1e-21 from the first engaged cycle). proxqp solves a QP with rows to eps_abs = 1e-8
+(wbc/ik/differential.py), and where such an ulp moves a warm start across an iteration, v moves by up to
+that tolerance, and with it the next cycle's torque-feasible acceleration box. q̇_ref = v differs by up
+to 1e-7, q̈_ref = Δv/dt by up to 2e-4 and the torque (M q̈_ref, K_D ė) by up to 1e-4 N·m over these runs:
+:data:`IK_ACCURACY` bounds them. The position q_ref integrates v: the pose task closes a quarter of its
+error every step, but the posture only 1 % (``posture_gain``), so where the pose leaves a direction
+nearly free (a wrist near its singularity, a seven-joint arm's null space) and the velocity rides its
+acceleration bounds, one side's ulp grows over tens of cycles before the posture pulls it back: under
+1e-10 rad on the sessions, up to 4e-9 rad on the noisy synthetic stream below, whose position bound is
+therefore :data:`NOISY_POSITION_ACCURACY`.
 """
 
 from __future__ import annotations
@@ -47,9 +48,6 @@ TOLERANCE = 1e-9
 #: The bounds of the outputs that follow the IK's v to its own accuracy (module docstring): rad, rad/s,
 #: rad/s², N·m (5e-5 of the smallest peak torque) and rad/s².
 IK_ACCURACY = {
-    "q_ref": 1e-8,
-    "q_ik": 1e-8,
-    "command_q": 1e-8,
     "dq_ref": 1e-6,
     "command_dq": 1e-6,
     "ddq_ref": 1e-3,
@@ -153,8 +151,15 @@ def lockstep_run(patch: pytest.MonkeyPatch, scenario: dict, tmp: Path) -> Lockst
     return made[0]
 
 
-def assert_agrees(run: Lockstep) -> None:
-    worst = {name: gap for name, gap in run.worst.items() if not gap <= IK_ACCURACY.get(name, TOLERANCE)}
+#: The joint positions' bound (rad) on the synthetic stream of the position-command test (module docstring).
+NOISY_POSITION_ACCURACY = 1e-8
+#: The outputs that are joint positions: the reference, the IK's own state and the commanded position.
+POSITIONS = ("q_ref", "q_ik", "command_q")
+
+
+def assert_agrees(run: Lockstep, position_accuracy: float = TOLERANCE) -> None:
+    bounds = {**IK_ACCURACY, **dict.fromkeys(POSITIONS, position_accuracy)}
+    worst = {name: gap for name, gap in run.worst.items() if not gap <= bounds.get(name, TOLERANCE)}
     assert not worst, f"the compiled cycle left the oracle by {worst} over {run.cycles} cycles"
     assert run.worst["master_force"] <= TOLERANCE
     compiled, oracle = run.compiled, run.oracle
@@ -262,7 +267,7 @@ def test_compiled_cycle_follows_the_oracle_commanding_positions() -> None:
         run.step(None if silent else sample, state, now)
     assert compiled.counters.watchdog_trips == 1 and compiled.counters.bad_states == 1
     assert compiled.retargeter.counters.non_finite == 1
-    assert_agrees(run)
+    assert_agrees(run, position_accuracy=NOISY_POSITION_ACCURACY)
 
 
 def test_the_kernel_is_written_with_the_python_stages_constants() -> None:
